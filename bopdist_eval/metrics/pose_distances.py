@@ -23,6 +23,8 @@ _CHUNK_ELEMENTS = 262144
 # Relative safety margin when comparing a lower bound with a cutoff or another bound: both
 # are computed in floating point, the margin makes pruning immune to last-bit differences.
 _MARGIN = 1e-9
+# Vertex-pair budget per block of the float32 MPD bounds (per buffer: 2 * 4 bytes per element).
+_PAIR_ELEMENTS = 65536
 
 
 def _chunks(pair_count: int, point_count: int):
@@ -126,7 +128,10 @@ class VertexProjections:
     def __init__(self, poses: "PoseSet", vertices: np.ndarray, starts: np.ndarray, K: np.ndarray):
         self.poses, self.K, self.starts = poses, K, np.asarray(starts, dtype=np.int64)
         vertices = np.asarray(vertices, dtype=np.float64)
-        self.vertices_T = np.ascontiguousarray(vertices.T.astype(np.float32))
+        # Homogeneous vertices (4, V): K (R x + t) is one float32 product [K R | K t] (x; 1).
+        self.vertices_T = np.ones((4, len(vertices)), dtype=np.float32)
+        self.vertices_T[:3] = vertices.T
+        self.size = len(vertices)
         self.vertex_scale = float(np.abs(vertices).max()) if len(vertices) else 0.0
         count = len(poses)
         self._allocate(0)
@@ -138,7 +143,7 @@ class VertexProjections:
         self.used = 0
 
     def _allocate(self, capacity: int) -> None:
-        size, clusters = self.vertices_T.shape[1], len(self.starts)
+        size, clusters = self.size, len(self.starts)
         grown = {"pixels": ((2, size), np.float32), "depths": ((size,), np.float32),
                  "box_low": ((2, clusters), np.float32), "box_high": ((2, clusters), np.float32)}
         for name, (shape, dtype) in grown.items():
@@ -148,35 +153,50 @@ class VertexProjections:
             setattr(self, name, array)
 
     def ensure(self, indices: np.ndarray) -> None:
-        todo = np.unique(indices[self.slot[indices] < 0])
+        todo = indices[self.slot[indices] < 0]
+        if len(todo) == 0:
+            return
+        todo = np.unique(todo)
         if self.used + len(todo) > len(self.pixels):
             self._allocate(min(len(self.poses), max(2 * len(self.pixels), self.used + len(todo))))
         first = self.used
         self.slot[todo] = np.arange(first, first + len(todo))
         self.used += len(todo)
-        for chunk in _chunks(len(todo), self.vertices_T.shape[1]):
-            block, rows = todo[chunk], slice(first + chunk.start, first + chunk.stop)
-            KR = np.matmul(self.K, self.poses.R[block])  # (b, 3, 3)
-            Kt = self.poses.t[block] @ self.K.T  # (b, 3)
-            homogeneous = np.matmul(KR.astype(np.float32), self.vertices_T)
-            homogeneous += Kt.astype(np.float32)[:, :, None]
+        size, single = self.size, len(self.starts) == 1
+        KR = np.matmul(self.K, self.poses.R[todo])  # (n, 3, 3)
+        Kt = self.poses.t[todo] @ self.K.T  # (n, 3)
+        affine = np.empty((len(todo), 3, 4), dtype=np.float32)
+        affine[:, :, :3] = KR
+        affine[:, :, 3] = Kt
+        depth_min = np.empty(len(todo), dtype=np.float32)
+        step = max(1, _PAIR_ELEMENTS // max(1, size))
+        for start in range(0, len(todo), step):
+            stop = min(start + step, len(todo))
+            rows, count = slice(first + start, first + stop), stop - start
+            homogeneous = np.matmul(affine[start:stop].reshape(3 * count, 4), self.vertices_T)
+            homogeneous = homogeneous.reshape(count, 3, size)
             depths = self.depths[rows]
             depths[...] = homogeneous[:, 2]
             pixels = self.pixels[rows]
             np.divide(homogeneous[:, :2], depths[:, None, :], out=pixels)
-            box_low, box_high = self.box_low[rows], self.box_high[rows]
-            np.minimum.reduceat(pixels, self.starts, axis=2, out=box_low)
-            np.maximum.reduceat(pixels, self.starts, axis=2, out=box_high)
-            # Rounding of K R, the vertices, the 3-term products and K t: each homogeneous
-            # coordinate is off by at most ~5 eps (sum_j |KR_ij| |x_j| + |Kt_i|); 8 eps is used.
-            delta = 8 * _EPS32 * (np.abs(KR).sum(axis=2) * self.vertex_scale + np.abs(Kt))  # (b, 3)
-            depth_min = depths.min(axis=1).astype(np.float64) - delta[:, 2]
-            largest = np.maximum(-box_low.min(axis=(1, 2)), box_high.max(axis=(1, 2)))
-            largest = largest.astype(np.float64) * (1 + 4 * _EPS32)  # max |pixel coordinate|
-            with np.errstate(divide="ignore", invalid="ignore"):
-                error = (delta[:, :2].max(axis=1) + largest * delta[:, 2]) / depth_min + 2 * _EPS32 * largest
-                self.depth_error[block] = delta[:, 2] / depth_min + 2 * _EPS32
-            self.pixel_error[block] = np.where(depth_min > 0, error, np.inf)
+            if single:
+                np.min(pixels, axis=2, keepdims=True, out=self.box_low[rows])
+                np.max(pixels, axis=2, keepdims=True, out=self.box_high[rows])
+            else:
+                np.minimum.reduceat(pixels, self.starts, axis=2, out=self.box_low[rows])
+                np.maximum.reduceat(pixels, self.starts, axis=2, out=self.box_high[rows])
+            np.min(depths, axis=1, out=depth_min[start:stop])
+        box_low, box_high = self.box_low[first: self.used], self.box_high[first: self.used]
+        # Rounding of K R, K t, the vertices and the 4-term products: each homogeneous
+        # coordinate is off by at most ~5 eps (sum_j |KR_ij| |x_j| + |Kt_i|); 8 eps is used.
+        delta = 8 * _EPS32 * (np.abs(KR).sum(axis=2) * self.vertex_scale + np.abs(Kt))  # (n, 3)
+        depth_min = depth_min.astype(np.float64) - delta[:, 2]
+        largest = np.maximum(-box_low.min(axis=(1, 2)), box_high.max(axis=(1, 2)))
+        largest = largest.astype(np.float64) * (1 + 4 * _EPS32)  # max |pixel coordinate|
+        with np.errstate(divide="ignore", invalid="ignore"):
+            error = (delta[:, :2].max(axis=1) + largest * delta[:, 2]) / depth_min + 2 * _EPS32 * largest
+            self.depth_error[todo] = delta[:, 2] / depth_min + 2 * _EPS32
+        self.pixel_error[todo] = np.where(depth_min > 0, error, np.inf)
 
 
 def _cluster_max(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -209,37 +229,66 @@ def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjecti
     proj_a.ensure(rows)
     proj_b.ensure(cols)
     usable = bool(np.array_equal(proj_a.K[2], [0.0, 0.0, 1.0]))
-    starts = proj_a.starts
-    lower, upper = np.empty(len(rows)), np.empty(len(rows))
-    for chunk in _chunks(len(rows), 3 * proj_a.vertices_T.shape[1]):
-        r, c = rows[chunk], cols[chunk]
-        slot_a, slot_b = proj_a.slot[r], proj_b.slot[c]
-        offsets = proj_a.pixels[slot_a] - proj_b.pixels[slot_b]
-        np.square(offsets, out=offsets)
-        per_cluster = np.sqrt(_cluster_max(offsets[:, 0] + offsets[:, 1], starts))  # (k, C)
-        depth_a, depth_b = proj_a.depths[slot_a], proj_b.depths[slot_b]
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            ratio = depth_b / depth_a
-            spread = _cluster_max(ratio, starts) / _cluster_min(ratio, starts) - 1
-        diagonal_a = np.sqrt(np.square(proj_a.box_high[slot_a] - proj_a.box_low[slot_a]).sum(axis=1))
-        diagonal_b = np.sqrt(np.square(proj_b.box_high[slot_b] - proj_b.box_low[slot_b]).sum(axis=1))
+    starts, size, count = proj_a.starts, proj_a.size, len(rows)
+    if count == 0:
+        return np.empty(0), np.empty(0)
+    slots_a, slots_b = proj_a.slot[rows], proj_b.slot[cols]
+    # Per pair and cluster: the max pixel offset and the depth-ratio spread (k, C), float32.
+    per_cluster = np.empty((count, len(starts)), dtype=np.float32)
+    spread = np.empty_like(per_cluster)
+    step = max(1, _PAIR_ELEMENTS // max(1, size))
+    pixels_a = np.empty((min(step, count), 2, size), dtype=np.float32)
+    pixels_b, depths_a, depths_b = np.empty_like(pixels_a), np.empty_like(pixels_a[:, 0]), np.empty_like(pixels_a[:, 0])
+    single = len(starts) == 1
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for start in range(0, count, step):
+            stop = min(start + step, count)
+            slot_a, slot_b = slots_a[start:stop], slots_b[start:stop]
+            k = stop - start
+            # Gathers into reused buffers ("clip": the slots are valid; it avoids take's buffering).
+            offsets, other = pixels_a[:k], pixels_b[:k]
+            np.take(proj_a.pixels, slot_a, axis=0, out=offsets, mode="clip")
+            np.take(proj_b.pixels, slot_b, axis=0, out=other, mode="clip")
+            np.subtract(offsets, other, out=offsets)
+            np.square(offsets, out=offsets)
+            squared = other[:, 0]
+            np.add(offsets[:, 0], offsets[:, 1], out=squared)
+            ratio, depth_a = depths_b[:k], depths_a[:k]
+            np.take(proj_a.depths, slot_a, axis=0, out=depth_a, mode="clip")
+            np.take(proj_b.depths, slot_b, axis=0, out=ratio, mode="clip")
+            np.divide(ratio, depth_a, out=ratio)
+            if single:
+                np.max(squared, axis=1, out=per_cluster[start:stop, 0])
+                np.max(ratio, axis=1, out=spread[start:stop, 0])
+                np.min(ratio, axis=1, out=depth_a[:, 0])
+                np.divide(spread[start:stop, 0], depth_a[:, 0], out=spread[start:stop, 0])
+            else:
+                np.maximum.reduceat(squared, starts, axis=1, out=per_cluster[start:stop])
+                np.maximum.reduceat(ratio, starts, axis=1, out=spread[start:stop])
+                low = np.minimum.reduceat(ratio, starts, axis=1)
+                np.divide(spread[start:stop], low, out=spread[start:stop])
+        np.sqrt(per_cluster, out=per_cluster)
+        spread -= 1
+        box_a = proj_a.box_high[slots_a] - proj_a.box_low[slots_a]
+        box_b = proj_b.box_high[slots_b] - proj_b.box_low[slots_b]
+        diagonal_a = np.sqrt(np.square(box_a).sum(axis=1))
+        diagonal_b = np.sqrt(np.square(box_b).sum(axis=1))
         radius = 0.5 * np.minimum(diagonal_a, diagonal_b)
         bound = (per_cluster + spread * radius).max(axis=1).astype(np.float64)
         largest = per_cluster.max(axis=1).astype(np.float64)
         # Rounding allowances (float32 evaluation, real-arithmetic inequalities): the pixel
         # offsets are off by at most 1.5 (e_a + e_b) (2-D, sqrt(2) < 1.5), the depth ratios
         # relatively by d_a + d_b + eps, the remaining float32 operations relatively by ~1e-6.
-        pixel = 1.5 * (proj_a.pixel_error[r] + proj_b.pixel_error[c])
-        ratio_error = proj_a.depth_error[r] + proj_b.depth_error[c] + 4 * _EPS32
+        pixel = 1.5 * (proj_a.pixel_error[rows] + proj_b.pixel_error[cols])
+        ratio_error = proj_a.depth_error[rows] + proj_b.depth_error[cols] + 4 * _EPS32
         worst_spread = spread.max(axis=1).astype(np.float64)
         worst_radius = radius.max(axis=1).astype(np.float64)
-        with np.errstate(invalid="ignore"):
-            allowance = pixel * (1 + worst_spread) + 3 * ratio_error * (1 + worst_spread) * worst_radius
-            lower[chunk] = np.maximum(largest * (1 - 1e-6) - pixel, 0.0)
-            upper[chunk] = bound * (1 + 1e-6) + allowance + 1e-9
-        finite = np.isfinite(upper[chunk]) & np.isfinite(lower[chunk])
-        lower[chunk] = np.where(finite, lower[chunk], 0.0)
-        upper[chunk] = np.where(finite & usable, upper[chunk], np.inf)
+        allowance = pixel * (1 + worst_spread) + 3 * ratio_error * (1 + worst_spread) * worst_radius
+        lower = np.maximum(largest * (1 - 1e-6) - pixel, 0.0)
+        upper = bound * (1 + 1e-6) + allowance + 1e-9
+    finite = np.isfinite(upper) & np.isfinite(lower)
+    lower = np.where(finite, lower, 0.0)
+    upper = np.where(finite & usable, upper, np.inf)
     return lower, upper
 
 
