@@ -92,3 +92,56 @@ def tiny_dataset(tmp_path):
     from bopdist_eval import BopDataset
 
     return BopDataset(root, "tless", "test")
+
+
+def renderer_unavailable() -> str | None:
+    """Why headless OpenGL rendering does not work here, or None when it does."""
+    try:
+        from bopdist_eval.render.renderer import Renderer
+
+        with Renderer(8, 8) as renderer:
+            renderer.add_model(1, np.eye(3), np.array([[0, 1, 2]]))
+            renderer.render(np.diag([10.0, 10.0, 1.0]), [])
+    except Exception as error:  # noqa: BLE001 - any failure means: no headless GL here
+        return f"no headless OpenGL renderer: {error}"
+    return None
+
+
+@pytest.fixture(scope="session")
+def tiny_synth_root(tmp_path_factory):
+    """BOP root holding the ``tiny`` synthetic dataset (both splits), rendered once per session."""
+    reason = renderer_unavailable()
+    if reason:
+        pytest.skip(reason)
+    from bopdist_eval.synth.dataset import PRESETS, generate_dataset
+
+    root = tmp_path_factory.mktemp("bop")
+    summary = generate_dataset(root, "tiny", workers=2, progress=False)
+    assert summary.images == {"test": PRESETS["tiny"].test_images, "train_pbr": PRESETS["tiny"].train_images}
+    return root
+
+
+# A tiny Corr2Distrib run on the tiny synthetic dataset (the method, training and sweep tests).
+TINY = dict(crop_size=32, width=0.125, siren_width=16, positives=32, negatives=32, batch_size=2, steps=4,
+            checkpoint_every=2, model_points=200, warmup_steps=1)
+
+
+@pytest.fixture(scope="session")
+def train_split(tiny_synth_root):
+    from bopdist_eval.data.datasets import BopDataset
+
+    return BopDataset(tiny_synth_root, "synth", "train_pbr")
+
+
+@pytest.fixture(scope="session")
+def trained(train_split, tmp_path_factory):
+    from methods.corr2distrib.model import load_checkpoint
+    from methods.corr2distrib.train import preset_config, train
+
+    out = tmp_path_factory.mktemp("run")
+    config = preset_config("cpu", **TINY)
+    train(train_split, out, config, progress=False, max_steps=2)
+    assert (out / "last.pt").exists() and not (out / "model.pt").exists()
+    assert load_checkpoint(out / "last.pt")["step"] == 2
+    model = train(train_split, out, config, progress=False)  # resumes at step 2
+    return out, model

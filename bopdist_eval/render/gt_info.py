@@ -122,29 +122,40 @@ def visible_mask_from_depth(scene_distance: np.ndarray, model_distance: np.ndarr
     return ((difference <= delta) | (scene_distance == 0)) & (model_distance > 0)
 
 
-def _truncation_window(vertices: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int,
-                       params: GtInfoParams) -> PixelWindow | None:
-    """None when the silhouette surely lies in the image, else the canvas window that holds it.
+def _silhouette_extent(vertices: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int,
+                       params: GtInfoParams) -> tuple[PixelWindow | None, tuple[int, int, int, int]]:
+    """(truncation window, in-image box) of a posed model's silhouette.
 
     Covered pixel centres lie in the convex hull of the projected vertices, so vertices projecting
-    inside [0, W-1] x [0, H-1] (all in front of the near plane) mean an untruncated silhouette.
+    inside [0, W-1] x [0, H-1] (all in front of the near plane) mean an untruncated silhouette:
+    the window is then None, else the canvas window that holds the silhouette. The box
+    ``(x0, y0, x1, y1)`` (exclusive ends) bounds the silhouette's in-image pixels, with a pixel
+    of margin (the whole image when a vertex lies behind the near plane).
     """
     margin = (params.canvas_factor - 1) // 2
     canvas = (-margin * width, -margin * height, params.canvas_factor * width, params.canvas_factor * height)
     camera = vertices @ R.T + t
     if np.any(camera[:, 2] <= params.near):
-        return PixelWindow(*canvas)
+        return PixelWindow(*canvas), (0, 0, width, height)
     uv = project_points(K, camera)
     low, high = uv.min(axis=0), uv.max(axis=0)
+    box = (min(max(int(np.floor(low[0])) - 1, 0), width), min(max(int(np.floor(low[1])) - 1, 0), height),
+           max(min(int(np.ceil(high[0])) + 2, width), 0), max(min(int(np.ceil(high[1])) + 2, height), 0))
     if low[0] >= 0 and low[1] >= 0 and high[0] <= width - 1 and high[1] <= height - 1:
-        return None
+        return None, box
     x0 = max(int(np.floor(low[0])) - 1, canvas[0])
     y0 = max(int(np.floor(low[1])) - 1, canvas[1])
     x1 = min(int(np.ceil(high[0])) + 1, canvas[0] + canvas[2] - 1)
     y1 = min(int(np.ceil(high[1])) + 1, canvas[1] + canvas[3] - 1)
     if x1 < x0 or y1 < y0:  # entirely off the canvas
-        return PixelWindow(canvas[0], canvas[1], 1, 1)
-    return PixelWindow(x0, y0, x1 - x0 + 1, y1 - y0 + 1)
+        return PixelWindow(canvas[0], canvas[1], 1, 1), box
+    return PixelWindow(x0, y0, x1 - x0 + 1, y1 - y0 + 1), box
+
+
+def _truncation_window(vertices: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int,
+                       params: GtInfoParams) -> PixelWindow | None:
+    """None when the silhouette surely lies in the image, else the canvas window that holds it."""
+    return _silhouette_extent(vertices, K, R, t, width, height, params)[0]
 
 
 # One image ------------------------------------------------------------------------------------
@@ -155,47 +166,62 @@ def image_gt_info(renderer: Renderer, K: np.ndarray, gts: list[GTInstance], vert
     renderer: holds every model of ``gts``, image-sized; K: (3, 3); gts: the image's GT in gt_id
     order; vertices: obj_id -> (V, 3) model vertices (for the truncation test); depth: (H, W)
     scene depth in mm (0 = missing) or None.
+
+    Per instance, the pixel arithmetic runs in the box of its projected model only (the
+    silhouette cannot leave it), with the same per-pixel operations as on the whole image.
     """
     width, height = renderer.width, renderer.height
+    K = np.asarray(K, dtype=np.float64)
     instances = [(gt.obj_id, gt.R, gt.t) for gt in gts]
-    full_depths = renderer.render_full_depths(K, instances, params.near, params.far)
-    masks = full_depths > 0
     use_depth = depth is not None and params.occluders != "gt_objects"
     if params.occluders == "depth" and depth is None:
         raise DataFileError("occluders='depth' but the image has no depth image")
     if depth is not None and depth.shape != (height, width):
         raise DataFileError(f"depth image is {depth.shape[1]}x{depth.shape[0]}, the renderer {width}x{height}")
-    if use_depth:
-        scene_distance = distance_image(depth, K)
-        masks_visib = np.zeros_like(masks)
-        for i in range(len(gts)):
-            # Only the silhouette's pixels can be visible: the same per-pixel arithmetic as
-            # distance_image, on those pixels alone.
-            ys, xs = np.nonzero(masks[i])
-            model_depth = full_depths[i][ys, xs].astype(np.float64)
+    full_depths = renderer.render_full_depths(K, instances, params.near, params.far)
+    extents = [_silhouette_extent(vertices[gt.obj_id], K, gt.R, gt.t, width, height, params) for gt in gts]
+    masks = np.zeros((len(gts), height, width), dtype=bool)
+    masks_visib = np.zeros_like(masks)
+    if not use_depth:
+        instance_map = renderer.render(K, instances, params.near, params.far, outputs=("instance",)).instance
+    infos = []
+    for index, gt in enumerate(gts):
+        window, (bx0, by0, bx1, by1) = extents[index]
+        box = (slice(by0, by1), slice(bx0, bx1))
+        np.greater(full_depths[index][box], 0, out=masks[index][box])
+        ys, xs = np.nonzero(masks[index][box])
+        ys, xs = ys + by0, xs + bx0
+        if use_depth:
+            # Only the silhouette's pixels can be visible: distance_image's per-pixel arithmetic
+            # on those pixels alone, for the scene and for the model.
+            scene_depth = depth[ys, xs].astype(np.float64)
+            x = (xs - K[0, 2]) * scene_depth / K[0, 0]
+            y = (ys - K[1, 2]) * scene_depth / K[1, 1]
+            scene_distance = np.sqrt(x * x + y * y + scene_depth * scene_depth)
+            model_depth = full_depths[index][ys, xs].astype(np.float64)
             x = (xs - K[0, 2]) * model_depth / K[0, 0]
             y = (ys - K[1, 2]) * model_depth / K[1, 1]
             model_distance = np.sqrt(x * x + y * y + model_depth * model_depth)
-            masks_visib[i][ys, xs] = visible_mask_from_depth(scene_distance[ys, xs], model_distance, params.delta,
-                                                             params.visib_mode)
-    else:
-        instance_map = renderer.render(K, instances, params.near, params.far, outputs=("instance",)).instance
-        masks_visib = instance_map[None] == np.arange(len(gts), dtype=np.int16)[:, None, None]
-    infos = []
-    for index, gt in enumerate(gts):
-        window = _truncation_window(vertices[gt.obj_id], K, gt.R, gt.t, width, height, params)
-        if window is None:
-            ys, xs = np.nonzero(masks[index])
+            visible = visible_mask_from_depth(scene_distance, model_distance, params.delta, params.visib_mode)
+            px_count_valid = int(np.count_nonzero(scene_depth > 0))
         else:
+            px_count_valid = int(len(xs))
+        if use_depth:
+            masks_visib[index][ys[visible], xs[visible]] = True
+            visib_xs, visib_ys = xs[visible], ys[visible]
+        else:  # the pixels where this instance wins the multi-object z-buffer
+            np.equal(instance_map, index, out=masks_visib[index])
+            visib_ys, visib_xs = np.nonzero(masks_visib[index])
+        if window is not None:
             large = renderer.render_masks(K, [instances[index]], params.near, params.far, window=window)[0]
-            ys, xs = np.nonzero(large)
-            xs, ys = xs + window.x0, ys + window.y0
-        px_count_all = int(len(xs))
-        px_count_valid = int(np.count_nonzero(depth[masks[index]] > 0)) if use_depth else int(masks[index].sum())
-        px_count_visib = int(masks_visib[index].sum())
-        visib_ys, visib_xs = np.nonzero(masks_visib[index])
+            all_ys, all_xs = np.nonzero(large)
+            all_xs, all_ys = all_xs + window.x0, all_ys + window.y0
+        else:
+            all_xs, all_ys = xs, ys
+        px_count_all = int(len(all_xs))
+        px_count_visib = int(len(visib_xs))
         infos.append({
-            "bbox_obj": bbox_2d(xs, ys) if px_count_visib > 0 else list(NO_BBOX),
+            "bbox_obj": bbox_2d(all_xs, all_ys) if px_count_visib > 0 else list(NO_BBOX),
             "bbox_visib": bbox_2d(visib_xs, visib_ys),
             "px_count_all": px_count_all,
             "px_count_valid": px_count_valid,

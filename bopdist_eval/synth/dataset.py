@@ -31,13 +31,15 @@ import json
 import multiprocessing
 import os
 import shutil
+import struct
+import zlib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from bopdist_eval.data.datasets import GTInstance
-from bopdist_eval.io import DataFileError, atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
+from bopdist_eval.io import DataFileError, atomic_write_json, atomic_write_text, read_json
 from bopdist_eval.synth.scenes import (Placement, ScatterSceneParams, TableSceneParams, resting_orientations,
                                        scatter_layout, table_camera, table_layout, to_camera)
 
@@ -116,45 +118,105 @@ class GenerateSummary:
 
 
 # Image formation ------------------------------------------------------------------------------
-def procedural_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """A random background (H, W, 3) float32 in [0, 1]: smooth noise, gradients, shapes and stripes."""
+#: Procedural backgrounds are drawn at 1/BACKGROUND_SCALE of the image size and upsampled
+#: (bicubic): a slightly defocused background, at a sixteenth of the per-pixel work.
+BACKGROUND_SCALE = 4
+#: The sensor noise of an image is a random window (offset, flips, channel order) of one bank of
+#: Gaussian noise per process, this many pixels larger than the image in each direction.
+NOISE_BANK_MARGIN = 256
+
+
+def procedural_background(rng: np.random.Generator, width: int, height: int,
+                          scale: int = BACKGROUND_SCALE) -> np.ndarray:
+    """A random background (H, W, 3) uint8: smooth noise, gradients, shapes and stripes.
+
+    Drawn on a grid ``scale`` times coarser than the image (sizes and periods are in image
+    pixels; shape and stripe edges anti-aliased) and upsampled bicubically: soft edges, as of a
+    slightly out-of-focus background.
+    """
+    import cv2
     from PIL import Image
+
+    low_w, low_h = max(1, -(-width // scale)), max(1, -(-height // scale))
 
     def smooth_noise(cells: int) -> np.ndarray:
         grid = Image.fromarray(rng.random((cells + 1, cells + 1)).astype(np.float32), mode="F")
-        return np.asarray(grid.resize((width, height), Image.BICUBIC), dtype=np.float32)
+        return np.asarray(grid.resize((low_w, low_h), Image.BICUBIC), dtype=np.float32)
 
     base = rng.uniform(0.05, 0.9, size=3).astype(np.float32)
     tone = rng.uniform(0.1, 0.6, size=3).astype(np.float32)
     image = base + (smooth_noise(int(rng.integers(2, 12))) - 0.5)[..., None] * tone
     angle = rng.uniform(0, 2 * np.pi)
-    x = np.arange(width, dtype=np.float32)[None, :] / width
-    y = np.arange(height, dtype=np.float32)[:, None] / height
+    # Low-resolution cell centres, in fractions of the image.
+    x = (np.arange(low_w, dtype=np.float32)[None, :] + np.float32(0.5)) / low_w
+    y = (np.arange(low_h, dtype=np.float32)[:, None] + np.float32(0.5)) / low_h
     ramp = np.float32(np.cos(angle)) * x + np.float32(np.sin(angle)) * y
     image += (ramp - ramp.mean())[..., None] * rng.uniform(-0.4, 0.4, size=3).astype(np.float32)
-    for _ in range(int(rng.integers(0, 8))):  # rectangles and ellipses
+    for _ in range(int(rng.integers(0, 8))):  # rectangles and ellipses, anti-aliased
         x0, y0 = rng.uniform(0, 1), rng.uniform(0, 1)
         a, b = rng.uniform(10, width / 3) / width, rng.uniform(10, height / 3) / height
-        shape = (((x - x0) / a) ** 2 + ((y - y0) / b) ** 2 < 1) if rng.random() < 0.5 else (
-            (np.abs(x - x0) < a) & (np.abs(y - y0) < b))
-        image[shape] = rng.uniform(0, 1, size=3)
-    if rng.random() < 0.3:  # stripes
+        if rng.random() < 0.5:
+            radius = np.sqrt(((x - x0) / a) ** 2 + ((y - y0) / b) ** 2)
+            # (1 - radius) over its gradient's length: the signed distance to the edge in cells.
+            slope = np.hypot((x - x0) / (a * a * low_w), (y - y0) / (b * b * low_h)) / np.maximum(radius, 1e-6)
+            alpha = np.clip((1 - radius) / np.maximum(slope, 1e-6) + 0.5, 0, 1)
+        else:
+            alpha = (np.clip((a - np.abs(x - x0)) * low_w + 0.5, 0, 1)
+                     * np.clip((b - np.abs(y - y0)) * low_h + 0.5, 0, 1))
+        alpha = alpha.astype(np.float32)[..., None]
+        image += alpha * (rng.uniform(0, 1, size=3).astype(np.float32) - image)
+    if rng.random() < 0.3:  # stripes, anti-aliased
         period = rng.uniform(8, 80)
         phase = (np.float32(np.cos(angle) * width) * x + np.float32(np.sin(angle) * height) * y) / period
-        image[np.sin(2 * np.pi * phase) > 0] *= rng.uniform(0.5, 0.9)
-    return np.clip(image, 0.0, 1.0)
+        # sin(2 pi phase) period / (2 pi): about the distance (image pixels) to the nearest stripe edge.
+        inside = np.clip(np.sin(2 * np.pi * phase) * np.float32(period / (2 * np.pi * scale)) + 0.5, 0, 1)
+        image *= (1 - inside * np.float32(1 - rng.uniform(0.5, 0.9)))[..., None]
+    small = np.clip(image * np.float32(255.0) + np.float32(0.5), 0.0, 255.0).astype(np.uint8)
+    if (low_w, low_h) == (width, height):
+        return small
+    return cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
 
 
-def sensor_effects(rng: np.random.Generator, image: np.ndarray, params: SensorParams) -> np.ndarray:
-    """Blur and noise of a (H, W, 3) float image in [0, 1] -> uint8."""
-    from scipy.ndimage import gaussian_filter
+def noise_bank(seed: int, width: int, height: int, margin: int = NOISE_BANK_MARGIN) -> np.ndarray:
+    """(H + margin, W + margin, 3) float32 standard normal noise, the same for a seed in every process."""
+    key = ("noise_bank", seed, width, height, margin)
+    if key not in _NOISE_BANKS:
+        _NOISE_BANKS.clear()  # one bank per process
+        rng = np.random.default_rng([seed, 0x5E45, width, height, margin])
+        _NOISE_BANKS[key] = rng.standard_normal((height + margin, width + margin, 3), dtype=np.float32)
+    return _NOISE_BANKS[key]
 
+
+_NOISE_BANKS: dict = {}
+
+
+def sensor_effects(rng: np.random.Generator, image: np.ndarray, params: SensorParams,
+                   bank: np.ndarray | None = None) -> np.ndarray:
+    """Blur and noise of a (H, W, 3) uint8 image (values in [0, 255]) -> uint8.
+
+    Gaussian blur of a sigma drawn from ``params.blur``, then Gaussian noise of a sigma drawn
+    from ``params.noise`` (in [0, 1] units): a random window of ``bank`` (default: the bank of
+    seed 0, see :func:`noise_bank`), randomly flipped.
+    """
+    import cv2
+
+    image = np.ascontiguousarray(image, dtype=np.uint8)
+    height, width = image.shape[:2]
+    if bank is None:
+        bank = noise_bank(0, width, height)
     sigma = rng.uniform(*params.blur)
-    image = np.asarray(image, dtype=np.float32)
     if sigma > 0:
-        image = gaussian_filter(image, sigma=(sigma, sigma, 0))
-    image = image + rng.standard_normal(size=image.shape, dtype=np.float32) * np.float32(rng.uniform(*params.noise))
-    return np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+        image = cv2.GaussianBlur(image, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT_101)
+    amplitude = np.float32(rng.uniform(*params.noise) * 255.0)
+    oy = int(rng.integers(0, bank.shape[0] - height + 1))
+    ox = int(rng.integers(0, bank.shape[1] - width + 1))
+    flip_y, flip_x = (rng.random(2) < 0.5)
+    noise = bank[oy:oy + height, ox:ox + width][::-1 if flip_y else 1, ::-1 if flip_x else 1]
+    out = np.multiply(noise, amplitude, dtype=np.float32)
+    out += image
+    out += np.float32(0.5)  # then truncation rounds to nearest
+    np.clip(out, 0.0, 255.0, out=out)
+    return out.astype(np.uint8)
 
 
 def object_coordinates(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, mask: np.ndarray):
@@ -172,6 +234,7 @@ def object_coordinates(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nd
 
 # Files ----------------------------------------------------------------------------------------
 def _encode_image(array: np.ndarray, fmt: str, quality: int = 92) -> bytes:
+    """JPEG (``quality``) or PNG (zlib level 1) bytes of an image."""
     from PIL import Image
 
     buffer = io.BytesIO()
@@ -180,6 +243,44 @@ def _encode_image(array: np.ndarray, fmt: str, quality: int = 92) -> bytes:
     else:
         Image.fromarray(array).save(buffer, format="PNG", compress_level=1)
     return buffer.getvalue()
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def _encode_mask(mask: np.ndarray) -> bytes:
+    """An 8-bit grayscale PNG of a (H, W) bool mask, 0/255 (as BOP's masks).
+
+    Rows unfiltered, deflated with zlib's run-length strategy: a mask is long runs of 0 and 255,
+    so this is smaller than a generic PNG encoder's output and about twice as fast.
+    """
+    height, width = mask.shape
+    rows = np.zeros((height, width + 1), dtype=np.uint8)  # each row: filter type 0, then the pixels
+    np.multiply(mask, np.uint8(255), out=rows[:, 1:], casting="unsafe")
+    deflate = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
+    data = deflate.compress(rows.data) + deflate.flush()
+    header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)  # 8 bits, grayscale, no interlace
+    return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", data) + _png_chunk(b"IEND", b"")
+
+
+def _write_image_file(path: Path, data: bytes) -> None:
+    """Writes an image file of a scene: to a temporary name, renamed (never a truncated file), no fsync.
+
+    Durability comes per scene: :func:`_write_scene` syncs the file system once before it writes
+    the scene's JSON files, ``scene_gt_info.json`` last.
+    """
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as handle:
+        handle.write(data)
+    os.replace(tmp, path)
+
+
+def _sync_file_system() -> None:
+    """Flushes the written image files to disk (one call per scene instead of an fsync per file)."""
+    sync = getattr(os, "sync", None)
+    if sync is not None:
+        sync()
 
 
 def _scene_json_text(content: dict[int, object]) -> str:
@@ -254,23 +355,29 @@ def _renderer():
 
 
 def _render_image(rng, K, gts: list[tuple[int, np.ndarray, np.ndarray]], extras: list, shading, background,
-                  sensor: SensorParams, depth_noise: float):
-    """Renders one image: (rgb uint8, depth mm float, exact depth) with ``extras`` (table, distractors) as occluders."""
+                  sensor: SensorParams, depth_noise: float, bank: np.ndarray):
+    """Renders one image: (rgb uint8, depth mm float, exact depth float32) with ``extras`` (table,
+    distractors) as occluders; background: (H, W, 3) uint8 or an RGB triple (uint8) behind everything."""
     from bopdist_eval.render.renderer import RenderInstance
 
     renderer = _renderer()
     tints = [tuple(rng.uniform(0.8, 1.0) * np.clip(rng.normal(1.0, 0.04, size=3), 0.85, 1.1)) for _ in gts]
     instances = [RenderInstance(o, R, t, tint) for (o, R, t), tint in zip(gts, tints)] + list(extras)
     out = renderer.render(K, instances, shading=shading, outputs=("rgb", "depth", "instance"))
-    color = out.rgb.astype(np.float32) / np.float32(255.0)
+    color = out.rgb
     empty = out.instance < 0
-    color[empty] = background[empty]
-    rgb = sensor_effects(rng, color, sensor)
-    depth = out.depth.astype(np.float64)
-    noisy = depth.copy()
+    if np.ndim(background) == 1:
+        color[empty] = background
+    else:
+        np.copyto(color, background, where=empty[..., None])
+    rgb = sensor_effects(rng, color, sensor, bank)
+    exact = out.depth
     if depth_noise > 0:
-        noisy[depth > 0] += rng.normal(scale=depth_noise, size=int((depth > 0).sum()))
-    return rgb, noisy, depth
+        noisy = exact.astype(np.float64)
+        noisy[exact > 0] += rng.normal(scale=depth_noise, size=int((exact > 0).sum()))
+    else:
+        noisy = exact
+    return rgb, noisy, exact
 
 
 def _write_scene(task: tuple[str, int]) -> tuple[str, int, int]:
@@ -290,6 +397,9 @@ def _write_scene(task: tuple[str, int]) -> tuple[str, int, int]:
     count = preset.test_images_per_scene if split == "test" else preset.train_images_per_scene
     scene_gt, scene_camera, scene_info = {}, {}, {}
     layout_rng = np.random.default_rng([seed, code, scene_id])
+    bank = noise_bank(seed, params.width, params.height)
+    for folder in ("rgb", "depth", "mask", "mask_visib"):
+        (scene_dir / folder).mkdir(parents=True, exist_ok=True)
     if split == "test":
         layout = table_layout(layout_rng, vertices, rests, params.table)
         light_world = layout_rng.normal(size=3) * [0.5, 0.5, 0.2] + [0.0, 0.0, 1.0]
@@ -304,7 +414,7 @@ def _write_scene(task: tuple[str, int]) -> tuple[str, int, int]:
             light = R_w2c @ light_world  # towards the light, in the camera frame
             shading = ShadingParams(light_direction=tuple(light), ambient=0.35, diffuse=0.65, specular=0.25,
                                     shininess=30.0)
-            background = np.broadcast_to(np.array([0.12, 0.12, 0.13]), (params.height, params.width, 3))
+            background = np.array([31, 31, 33], dtype=np.uint8)  # (0.12, 0.12, 0.13)
             camera_extra = {"cam_R_w2c": [round(float(x), 9) for x in R_w2c.ravel()],
                             "cam_t_w2c": [round(float(x), 6) for x in t_w2c]}
         else:
@@ -323,23 +433,23 @@ def _write_scene(task: tuple[str, int]) -> tuple[str, int, int]:
         entries = [_pose_entry(p.obj_id, p.R, p.t) for p in placed]
         poses = [(e["obj_id"], *_rounded_pose(e)) for e in entries]
         rgb, depth, exact_depth = _render_image(rng, K, poses, extras, shading, background, sensor,
-                                                sensor.depth_noise if split == "test" else 0.0)
+                                                sensor.depth_noise if split == "test" else 0.0, bank)
         gts = [GTInstance(scene_id, im_id, gt_id, o, R, t, 1.0) for gt_id, (o, R, t) in enumerate(poses)]
-        info = image_gt_info(_renderer(), K, gts, vertices, depth=exact_depth.astype(np.float32),
-                             params=GtInfoParams(occluders="depth"))
+        info = image_gt_info(_renderer(), K, gts, vertices, depth=exact_depth, params=GtInfoParams(occluders="depth"))
         fmt = "png" if split == "test" else params.train_rgb_format
-        atomic_write_bytes(scene_dir / "rgb" / f"{im_id:06d}.{fmt}", _encode_image(rgb, fmt, params.jpeg_quality))
+        _write_image_file(scene_dir / "rgb" / f"{im_id:06d}.{fmt}", _encode_image(rgb, fmt, params.jpeg_quality))
+        depth = np.asarray(depth, dtype=np.float64)
         depth_units = np.clip(np.rint(np.where(depth > 0, depth, 0) / sensor.depth_scale), 0, 65535)
-        atomic_write_bytes(scene_dir / "depth" / f"{im_id:06d}.png", _encode_image(depth_units.astype(np.uint16), "png"))
+        _write_image_file(scene_dir / "depth" / f"{im_id:06d}.png", _encode_image(depth_units.astype(np.uint16), "png"))
         for gt_id in range(len(gts)):
             name = f"{im_id:06d}_{gt_id:06d}.png"
-            atomic_write_bytes(scene_dir / "mask" / name, _encode_image(info.masks[gt_id].astype(np.uint8) * 255, "png"))
-            atomic_write_bytes(scene_dir / "mask_visib" / name,
-                               _encode_image(info.masks_visib[gt_id].astype(np.uint8) * 255, "png"))
+            _write_image_file(scene_dir / "mask" / name, _encode_mask(info.masks[gt_id]))
+            _write_image_file(scene_dir / "mask_visib" / name, _encode_mask(info.masks_visib[gt_id]))
         scene_gt[im_id] = entries
         scene_camera[im_id] = {"cam_K": [float(x) for x in K.ravel()], "depth_scale": sensor.depth_scale,
                                **camera_extra}
         scene_info[im_id] = info.infos
+    _sync_file_system()  # the images are on disk before the JSON files say the scene is complete
     atomic_write_text(scene_dir / "scene_gt.json", _scene_json_text(scene_gt))
     atomic_write_text(scene_dir / "scene_camera.json", _scene_json_text(scene_camera))
     atomic_write_text(scene_dir / "scene_gt_info.json", _scene_json_text(scene_info))  # last: scene complete
@@ -372,8 +482,9 @@ def test_targets(dataset_path: Path, split: str = "test", visib_fract_min: float
     return targets
 
 
-def _prepare_models(path: Path, models_dir: Path | None) -> None:
-    """Writes the procedural objects, or copies a BOP model folder to ``models/`` (once)."""
+def _prepare_models(path: Path, models_dir: Path | None, obj_ids: tuple[int, ...] | None = None) -> None:
+    """Writes the procedural objects, or copies a BOP model folder (only ``obj_ids`` when given)
+    to ``models/`` (once)."""
     if (path / "models" / "models_info.json").exists():
         return
     if models_dir is None:
@@ -384,21 +495,29 @@ def _prepare_models(path: Path, models_dir: Path | None) -> None:
     models_dir = Path(models_dir)
     if not (models_dir / "models_info.json").exists():
         raise DataFileError(f"{models_dir}: no models_info.json (expected a BOP model folder)")
+    info = read_json(models_dir / "models_info.json")
+    chosen = sorted(int(k) for k in info) if obj_ids is None else sorted(int(o) for o in obj_ids)
+    missing = [o for o in chosen if str(o) not in info or not (models_dir / f"obj_{o:06d}.ply").exists()]
+    if missing:
+        raise DataFileError(f"{models_dir}: no model for object(s) {', '.join(map(str, missing))}")
     target = path / "models"
     staging = path / ".models.tmp"
     shutil.rmtree(staging, ignore_errors=True)
-    shutil.copytree(models_dir, staging)
+    staging.mkdir(parents=True)
+    for obj_id in chosen:
+        shutil.copyfile(models_dir / f"obj_{obj_id:06d}.ply", staging / f"obj_{obj_id:06d}.ply")
+    atomic_write_json(staging / "models_info.json", {str(o): info[str(o)] for o in chosen})
     staging.rename(target)
 
 
 def generate_dataset(bop_root: str | os.PathLike, preset: str | SynthPreset = "default", name: str = "synth",
                      models_dir: str | os.PathLike | None = None, params: SynthParams = SynthParams(),
                      seed: int = 0, splits: tuple[str, ...] = ("test", "train_pbr"), workers: int | None = None,
-                     progress: bool = True) -> GenerateSummary:
+                     progress: bool = True, obj_ids: tuple[int, ...] | None = None) -> GenerateSummary:
     """Renders (or completes) the dataset ``bop_root/name``; see the module docstring.
 
     models_dir: a BOP model folder (``obj_XXXXXX.ply`` + ``models_info.json``) to render instead
-    of the procedural objects. Rerunning resumes; a rerun with another preset, seed, model
+    of the procedural objects; obj_ids: only these objects of it. Rerunning resumes; a rerun with another preset, seed, model
     folder or parameters into the same folder is refused (DataFileError) rather than mixed.
     """
     import time
@@ -414,6 +533,10 @@ def generate_dataset(bop_root: str | os.PathLike, preset: str | SynthPreset = "d
     path.mkdir(parents=True, exist_ok=True)
     config = {"preset": asdict(preset), "seed": seed, "params": json.loads(json.dumps(asdict(params))),
               "models": "procedural" if models_dir is None else str(Path(models_dir).resolve())}
+    if obj_ids is not None:
+        if models_dir is None:
+            raise ValueError("obj_ids selects models of a BOP model folder (models_dir)")
+        config["objects"] = sorted(int(o) for o in obj_ids)
     config_path = path / "synth_dataset.json"
     if config_path.exists():
         existing = read_json(config_path)
@@ -423,7 +546,7 @@ def generate_dataset(bop_root: str | os.PathLike, preset: str | SynthPreset = "d
                                 f"({', '.join(changed)} differ); use another --out or delete it")
     else:
         atomic_write_json(config_path, config)
-    _prepare_models(path, models_dir)
+    _prepare_models(path, models_dir, obj_ids)
     atomic_write_json(path / "dataset_params.json",
                       {"image_size": {split: [params.width, params.height] for split in SPLIT_CODES}})
 

@@ -10,9 +10,9 @@ import pytest
 from bopdist_eval import PoseResults, write_results
 from bopdist_eval.cli import main
 from bopdist_eval.data.datasets import BopDataset
-from tests.synth.test_dataset import _renderer_available
+from tests.conftest import renderer_unavailable
 
-pytestmark = pytest.mark.skipif(_renderer_available() is not None, reason=str(_renderer_available()))
+pytestmark = pytest.mark.skipif(renderer_unavailable() is not None, reason=str(renderer_unavailable()))
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,9 @@ from bopdist_eval.cli import main
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.evaluate.harness import EvalParams, PosePrediction, run_evaluation
 from bopdist_eval.io import DataFileError
-from tests.synth.test_dataset import _renderer_available
+from tests.conftest import renderer_unavailable
 
-pytestmark = pytest.mark.skipif(_renderer_available() is not None, reason=str(_renderer_available()))
+pytestmark = pytest.mark.skipif(renderer_unavailable() is not None, reason=str(renderer_unavailable()))
 
 
 class GTOracle:

@@ -11,27 +11,14 @@ from bopdist_eval.io import DataFileError, read_json
 from bopdist_eval.synth.dataset import PRESETS, generate_dataset, object_coordinates
 
 
-def _renderer_available() -> str | None:
-    try:
-        from bopdist_eval.render.renderer import Renderer
+from tests.conftest import renderer_unavailable
 
-        with Renderer(8, 8) as renderer:
-            renderer.add_model(1, np.eye(3), np.array([[0, 1, 2]]))
-            renderer.render(np.diag([10.0, 10.0, 1.0]), [])
-    except Exception as error:  # noqa: BLE001 - any failure means: no headless GL here
-        return f"no headless OpenGL renderer: {error}"
-    return None
-
-
-pytestmark = pytest.mark.skipif(_renderer_available() is not None, reason=str(_renderer_available()))
+pytestmark = pytest.mark.skipif(renderer_unavailable() is not None, reason=str(renderer_unavailable()))
 
 
 @pytest.fixture(scope="module")
-def tiny_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("bop")
-    summary = generate_dataset(root, "tiny", workers=2, progress=False)
-    assert summary.images == {"test": PRESETS["tiny"].test_images, "train_pbr": PRESETS["tiny"].train_images}
-    return root
+def tiny_root(tiny_synth_root):
+    return tiny_synth_root
 
 
 def test_layout_and_loading(tiny_root):
