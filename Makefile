@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench score data eval clean
+.PHONY: install system-packages test test-slow bench score data data-test eval train eval-tless clean
 
 install: system-packages $(VENV)/.installed
 
@@ -36,7 +36,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PIP) install -q --upgrade pip
 	# torch first, pinned: this version's CPU wheel is local; an unpinned torch pulls a 5 GB CUDA build.
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e '.[test]'
+	$(PIP) install -q -e '.[test,cluster]'
 	touch $@
 
 test: install
@@ -60,10 +60,40 @@ PRESET ?= default
 data: install
 	$(VENV)/bin/bopdist synth --preset $(PRESET) --out $(DATA_ROOT)
 
-# Run a registered method (package methods/) on the synthetic test split and score it.
+# The synthetic test split alone (what `make eval` needs), with its BOP-Distrib GT: candidate
+# symmetries of the 8 objects, then the image-wise GT distributions. Each step skips finished work.
+data-test: install
+	$(VENV)/bin/bopdist synth --preset $(PRESET) --splits test --out $(DATA_ROOT)
+	$(VENV)/bin/bopdist symmetries --dataset synth --bop-path $(DATA_ROOT) --quiet
+	$(VENV)/bin/bopdist annotate --dataset synth --bop-path $(DATA_ROOT)
+
+# Run a registered method (package methods/) on the synthetic test split and score it (GT crops,
+# BOP-Distrib GT). Corr2Distrib uses the bundled weights (methods/corr2distrib/weights/).
 METHOD ?= corr2distrib
-eval: data
+eval: data-test
 	$(VENV)/bin/bopdist eval --method $(METHOD) --dataset synth --bop-path $(DATA_ROOT)
+
+# Reproduce the bundled Corr2Distrib weights: the `cpu` preset on the synthetic training split
+# (about an hour on 2 cores; resumable: rerun to continue).
+train: data
+	$(VENV)/bin/bopdist train corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
+		--install methods/corr2distrib/weights/synth-cpu.pt
+
+# Real images: the `cpu` preset trained on synthetic renders of the T-LESS CAD models of scene 1
+# (objects 2, 25, 29, 30), evaluated with GT crops on the 50 real test images of ../shared under
+# BOP-Distrib GT (candidate symmetries from the CAD models). Every step resumes or skips finished work.
+TLESS_OBJECTS := 2 25 29 30
+TLESS_RUN := results/train/corr2distrib_tless-s1_cpu
+eval-tless: install
+	$(VENV)/bin/bopdist synth --models $(BOP_PATH)/tless/models_cad --objects $(TLESS_OBJECTS) --name tless-s1 \
+		--splits train_pbr --out $(DATA_ROOT)
+	$(VENV)/bin/bopdist train corr2distrib --dataset tless-s1 --bop-path $(DATA_ROOT) --preset cpu --out $(TLESS_RUN)
+	$(VENV)/bin/bopdist symmetries --dataset tless --bop-path $(BOP_PATH) --out results/tless-candidates --quiet
+	$(VENV)/bin/bopdist annotate --dataset tless --bop-path $(BOP_PATH) --candidates results/tless-candidates \
+		--out results/tless-distrib
+	$(VENV)/bin/python bench/bench_corr2distrib.py --dataset tless --bop-path $(BOP_PATH) \
+		--distrib-root results/tless-distrib --param weights=$(TLESS_RUN)/model.pt \
+		--param models=$(BOP_PATH)/tless/models_cad --out results/corr2distrib-tless-real
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

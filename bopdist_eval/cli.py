@@ -96,8 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
     from bopdist_eval.cli_annotate import add_annotate_parser
     from bopdist_eval.cli_symmetries import add_symmetries_parser
 
+    from bopdist_eval.cli_train import add_train_parser
+
     add_symmetries_parser(commands)
     add_annotate_parser(commands)
+    add_train_parser(commands)
 
     evaluate = commands.add_parser(
         "eval", help="run a registered method over a dataset's targets and score it (both protocols)",
@@ -110,7 +113,32 @@ def build_parser() -> argparse.ArgumentParser:
                           help="a method parameter (VALUE read as JSON, else as text); repeatable")
     evaluate.add_argument("--config", default=None, type=Path, help="JSON file of method parameters")
     evaluate.add_argument("--box", default="bbox_visib", choices=["bbox_visib", "bbox_obj"], help="GT crop box")
+    evaluate.add_argument("--distrib-root", default=None, type=Path,
+                          help="folder of the scene_gt_distrib.json scene folders (bopdist annotate --out) when "
+                               "they are not in the split folder")
     evaluate.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    sweep = commands.add_parser(
+        "sweep", help="run a method over a parameter grid (one `bopdist eval` per configuration)",
+        description="The Corr2Distrib paper's ablation grids over k, tau_corr, tau_dens, tau_score: 'paper' "
+                    "(one parameter at a time around the defaults, 14 configurations) or 'full' (their "
+                    "product, 320). Each configuration is kept in OUT/<name>/; OUT/sweep.csv and sweep.json "
+                    "collect the metrics. Resumable; the defaults run first and fill the stage-1 cache.")
+    sweep.add_argument("--method", required=True, help="registered method name (package methods/)")
+    add_dataset_arguments(sweep)
+    sweep.add_argument("--grid", default="paper", choices=["paper", "full"], help="grid (default: paper)")
+    sweep.add_argument("--workers", type=int, default=None, help="parallel configurations (default: one per core)")
+    sweep.add_argument("--executor", default="process", choices=["process", "serial", "ray"],
+                       help="process pool (default), serial, or Ray tasks (--ray-address joins a cluster)")
+    sweep.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local Ray instance)")
+    sweep.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                       help="a fixed method parameter (VALUE read as JSON, else as text); repeatable")
+    sweep.add_argument("--config", default=None, type=Path, help="JSON file of fixed method parameters")
+    sweep.add_argument("--distrib-root", default=None, type=Path,
+                       help="folder of the scene_gt_distrib.json scene folders when not in the split folder")
+    sweep.add_argument("--out", default=None, type=Path,
+                       help="output folder (default: results/sweep_<method>_<dataset>-<split>_<grid>)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
 
     synth = commands.add_parser(
         "synth", help="render the synthetic BOP dataset (or the same splits for any BOP model set)",
@@ -121,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--out", required=True, type=Path, help="BOP_ROOT: the dataset goes to BOP_ROOT/<name>/")
     synth.add_argument("--models", default=None, type=Path,
                        help="a BOP model folder (obj_XXXXXX.ply + models_info.json) instead of the synthetic objects")
+    synth.add_argument("--objects", type=int, nargs="+", default=None, metavar="OBJ_ID",
+                       help="with --models: render only these objects")
     synth.add_argument("--name", default="synth", help="dataset name (default: synth)")
     synth.add_argument("--splits", nargs="+", default=["test", "train_pbr"], choices=["test", "train_pbr"])
     synth.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
@@ -178,9 +208,12 @@ def _run_synth(args) -> int:
 
     if args.preset not in PRESETS:
         raise CommandError(f"--preset {args.preset}: unknown preset; choose from {', '.join(PRESETS)}")
+    if args.objects and args.models is None:
+        raise CommandError("--objects selects models of a --models folder")
     try:
         summary = generate_dataset(args.out, args.preset, name=args.name, models_dir=args.models, seed=args.seed,
-                                   splits=tuple(args.splits), workers=args.workers, progress=not args.quiet)
+                                   splits=tuple(args.splits), workers=args.workers, progress=not args.quiet,
+                                   obj_ids=tuple(args.objects) if args.objects else None)
     except RendererError as error:
         raise CommandError(str(error)) from None
     for split in args.splits:
@@ -218,13 +251,34 @@ def _run_eval(args) -> int:
     except TypeError as error:
         raise CommandError(f"--method {args.method}: {error}") from None
     out = args.out or Path("results") / f"{args.method}_{args.dataset}-{args.split}"
-    summary = run_evaluation(method, dataset, out, EvalParams(box=args.box), progress=not args.quiet)
+    summary = run_evaluation(method, dataset, out, EvalParams(box=args.box, distrib_root=str(args.distrib_root) if args.distrib_root else None), progress=not args.quiet)
     print(f"eval: {summary.images} images ({summary.images_cached} from the cache), {summary.hypotheses} hypotheses, "
           f"GT: {summary.gt}")
     print(f"  P_MPD {summary.distrib['mpd']['P']:.4f}  R_MPD {summary.distrib['mpd']['R']:.4f}  "
           f"P_MSD {summary.distrib['msd']['P']:.4f}  R_MSD {summary.distrib['msd']['R']:.4f}  "
           f"best pose: AR_MSPD {summary.single['mspd']['AR']:.4f}  AR_MSSD {summary.single['mssd']['AR']:.4f}")
     print(f"wrote {summary.out_dir}/predictions.csv, distrib.json, single.json, config.json, timing.json")
+    return 0
+
+
+def _run_sweep(args) -> int:
+    import os
+
+    from bopdist_eval.evaluate.harness import EvalParams
+    from bopdist_eval.evaluate.sweep import run_sweep
+
+    dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
+    out = args.out or Path("results") / f"sweep_{args.method}_{args.dataset}-{args.split}_{args.grid}"
+    harness = EvalParams(distrib_root=str(args.distrib_root) if args.distrib_root else None)
+    rows = run_sweep(args.method, _method_parameters(args), dataset, out, args.grid,
+                     workers=args.workers or os.cpu_count() or 1, executor=args.executor,
+                     ray_address=args.ray_address, harness=harness, progress=not args.quiet)
+    print(f"sweep: {len(rows)} configurations of {args.method} on {args.dataset}/{args.split} in {out}")
+    print(f"{'configuration':<44} {'P_MPD':>7} {'R_MPD':>7} {'P_MSD':>7} {'R_MSD':>7} {'s/crop':>7}")
+    for row in rows:
+        print(f"{row['name']:<44} {row['P_MPD']:7.4f} {row['R_MPD']:7.4f} {row['P_MSD']:7.4f} {row['R_MSD']:7.4f} "
+              f"{row['seconds_per_crop']:7.3f}")
+    print(f"wrote {out}/sweep.csv, sweep.json")
     return 0
 
 
@@ -240,6 +294,12 @@ def run(argv=None) -> int:
         from bopdist_eval.cli_annotate import run_annotate
 
         return run_annotate(args)
+    if args.command == "sweep":
+        return _run_sweep(args)
+    if args.command == "train":
+        from bopdist_eval.cli_train import run_train
+
+        return run_train(args)
     if args.command == "symmetries":
         from bopdist_eval.cli_symmetries import run_symmetries
 

@@ -5,7 +5,8 @@ Adapters live in this package (one module per method) and register themselves wi
 one with ``factory(**parameters)`` (from ``--param KEY=VALUE`` / ``--config FILE``). An adapter
 implements :class:`bopdist_eval.evaluate.harness.PoseDistributionMethod`: ``name``,
 ``config() -> dict`` and ``predict(CropRequest) -> PosePrediction``.
-No method is registered yet: the Corr2Distrib and baseline adapters arrive with later work.
+Adapter modules are imported when their name is first asked for (``ADAPTER_MODULES``), so that
+listing or scoring never imports torch.
 """
 
 from __future__ import annotations
@@ -13,6 +14,20 @@ from __future__ import annotations
 from collections.abc import Callable
 
 _REGISTRY: dict[str, Callable] = {}
+
+#: method name -> the module that registers it.
+ADAPTER_MODULES = {
+    "corr2distrib": "methods.corr2distrib.method",
+    "corr2distrib-single": "methods.corr2distrib.method",
+    "gt-oracle": "methods.baselines.gt",
+    "gt-single": "methods.baselines.gt",
+    "symmetry-prior": "methods.baselines.bop_csv",
+    "bop-csv": "methods.baselines.bop_csv",
+    "spyropose": "methods.baselines.spyropose",
+    "liepose": "methods.baselines.liepose",
+}
+#: method name -> the module whose ``run_cli(args)`` runs ``bopdist train METHOD``.
+TRAINER_MODULES = {"corr2distrib": "methods.corr2distrib.train"}
 
 
 def register(name: str):
@@ -28,10 +43,14 @@ def register(name: str):
 
 
 def available_methods() -> list[str]:
-    return sorted(_REGISTRY)
+    return sorted(set(_REGISTRY) | set(ADAPTER_MODULES))
 
 
 def get_method(name: str):
+    if name not in _REGISTRY and name in ADAPTER_MODULES:
+        import importlib
+
+        importlib.import_module(ADAPTER_MODULES[name])
     try:
         return _REGISTRY[name]
     except KeyError:

@@ -81,9 +81,12 @@ class PoseDistributionMethod(Protocol):
 
 @dataclass(frozen=True)
 class EvalParams:
-    """Harness parameters. box: the scene_gt_info box of the GT crops ("bbox_visib" or "bbox_obj")."""
+    """Harness parameters. box: the scene_gt_info box of the GT crops ("bbox_visib" or "bbox_obj");
+    distrib_root: folder of the scene folders holding scene_gt_distrib.json (``bopdist annotate
+    --out``) when they are not in the split folder (e.g. a read-only dataset)."""
 
     box: str = "bbox_visib"
+    distrib_root: str | None = None
     distribution: DistributionParams = DistributionParams()
 
     def __post_init__(self):
@@ -111,12 +114,19 @@ def _gt_boxes(dataset: BopDataset, scene_id: int, key: str) -> dict[int, list[li
         raise DataFileError(f"{path}: every entry needs {key} for GT crops") from None
 
 
-def _gt_source(dataset: BopDataset):
-    """BOP-Distrib GT when every target scene has its scene_gt_distrib.json, else global symmetries."""
-    scenes = {t.scene_id for t in dataset.targets}
-    if scenes and all((dataset.scene_path(s) / "scene_gt_distrib.json").exists() for s in scenes):
-        from bopdist_eval.distrib.annotate import DistribGT
+def default_gt_source(dataset: BopDataset, distrib_root: str | None = None):
+    """BOP-Distrib GT when every target scene has its scene_gt_distrib.json (in the split folder, or
+    in distrib_root, where they must be), else global symmetries."""
+    from bopdist_eval.distrib.annotate import DistribGT
 
+    scenes = sorted({t.scene_id for t in dataset.targets})
+    if distrib_root is not None:
+        missing = [s for s in scenes if not (Path(distrib_root) / f"{s:06d}" / "scene_gt_distrib.json").exists()]
+        if missing:
+            raise DataFileError(f"{distrib_root}: no scene_gt_distrib.json for scene(s) "
+                                f"{', '.join(map(str, missing))} (run `bopdist annotate --out {distrib_root}`)")
+        return DistribGT(dataset, root=distrib_root)
+    if scenes and all((dataset.scene_path(s) / "scene_gt_distrib.json").exists() for s in scenes):
         return DistribGT(dataset)
     return GlobalSymmetryGT(dataset)
 
@@ -204,7 +214,7 @@ def run_evaluation(method: PoseDistributionMethod, dataset: BopDataset, out_dir:
         "seconds_per_crop": float(np.mean(crop_seconds)) if crop_seconds else 0.0, "stages_total": stages,
         "stages_per_crop": {k: v / max(1, len(crop_seconds)) for k, v in stages.items()}})
 
-    gt_source = _gt_source(dataset)
+    gt_source = default_gt_source(dataset, params.distrib_root)
     distrib = score_distribution(results, dataset, gt_source, params.distribution, images).to_dict()
     atomic_write_json(out_dir / "distrib.json", distrib)
     single = score_bop19(results.select(_best_mask(results)), dataset, gt_source).to_dict()

@@ -1,0 +1,683 @@
+"""Corr2Distrib inference on one crop, stages 2-6 (METHOD.md, "Inference (online)").
+
+Stage 1 (the networks) is done elsewhere; this module takes its outputs on one crop
+(:class:`Stage1Output`) and the object's discretised model (:class:`PointSet`) and returns the pose
+distribution: a set of poses ``(R, t)`` in the crop camera with their scores γ.
+
+2. correspondences  S(I, x): mask pixels x and every model point X with
+   p(X|x) >= τ_corr · max_Y p(Y|x)  (``tau_corr``; softmax over the model points)
+3. hypotheses       R = ψ_LF(I, x) · P_f(X)  (R_{C<-L} · R_{L<-O} = R_{C<-O})
+4. density filter   keep hypotheses whose SO(3) grid cell G_k (level ``k``) holds > τ_dens of them
+5. grouping + PnP   one PnP-RANSAC per kept cell (the densest ``max_groups`` cells)
+6. scoring          γ = γ_desc + γ_mask over the z-buffered projected model points; keep the poses
+                    with γ >= τ_score · max γ  (``tau_score``)
+
+Everything is numpy + OpenCV on arrays: pure functions, batched over pixels, hypotheses and
+poses × points (chunked to bound memory); the only Python loops are over pixel chunks, PnP groups
+and pose chunks. The pixel convention is OpenCV's: pixel (u, v) = (column, row) with pixel centres
+at integer coordinates. OpenCV's thread count is the caller's choice (``cv2.setNumThreads``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from bopdist_eval.geometry.rotations import rotation_vector_to_matrix
+from bopdist_eval.geometry.so3_grid import rotation_to_cell
+
+_PNP_FLAGS = {
+    "ap3p": cv2.SOLVEPNP_AP3P,
+    "p3p": cv2.SOLVEPNP_P3P,
+    "epnp": cv2.SOLVEPNP_EPNP,
+    "sqpnp": cv2.SOLVEPNP_SQPNP,
+    "iterative": cv2.SOLVEPNP_ITERATIVE,
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Records
+# --------------------------------------------------------------------------------------------
+
+
+#: PnP poses farther than this (mm) are dropped as degenerate.
+MAX_TRANSLATION_MM = 1e5
+
+
+@dataclass(frozen=True, eq=False)
+class Stage1Output:
+    """Network outputs on one crop, all in the crop's (virtual) camera frame.
+
+    mask: (H, W) float32 visible-mask probability; descriptors: (H, W, E) float32 query
+    descriptors ψ_d; frames: (H, W, 3, 3) float32 local frames ψ_LF = R_{C<-L} (crop camera <-
+    local frame, already converted from allocentric to the crop camera); K: (3, 3) crop camera
+    intrinsics (pixel (u, v) = column, row; pixel centres at integer coordinates).
+    """
+
+    mask: np.ndarray
+    descriptors: np.ndarray
+    frames: np.ndarray
+    K: np.ndarray
+
+    def __post_init__(self):
+        mask = np.asarray(self.mask, dtype=np.float32)
+        if mask.ndim != 2:
+            raise ValueError(f"stage-1 mask has shape {mask.shape}, expected (H, W)")
+        height, width = mask.shape
+        descriptors = np.asarray(self.descriptors, dtype=np.float32)
+        if descriptors.ndim != 3 or descriptors.shape[:2] != (height, width):
+            raise ValueError(f"stage-1 descriptors have shape {descriptors.shape}, "
+                             f"expected ({height}, {width}, E) like the mask")
+        frames = np.asarray(self.frames, dtype=np.float32)
+        if frames.shape != (height, width, 3, 3):
+            raise ValueError(f"stage-1 frames have shape {frames.shape}, expected ({height}, {width}, 3, 3)")
+        K = np.asarray(self.K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise ValueError(f"crop intrinsics K have shape {K.shape}, expected (3, 3)")
+        for name, value in (("mask", mask), ("descriptors", descriptors), ("frames", frames), ("K", K)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def height(self) -> int:
+        return self.mask.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.mask.shape[1]
+
+
+@dataclass(frozen=True, eq=False)
+class PointSet:
+    """The discretised model P: points (N, 3) float mm in the model frame, keys (N, E) float32 key
+    descriptors φ_d(X), frames (N, 3, 3) float32 key local frames R_{L<-O} = φ_LF(X)."""
+
+    points: np.ndarray
+    keys: np.ndarray
+    frames: np.ndarray
+
+    def __post_init__(self):
+        points = np.asarray(self.points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"point set points have shape {points.shape}, expected (N, 3)")
+        count = len(points)
+        keys = np.asarray(self.keys, dtype=np.float32)
+        if keys.ndim != 2 or len(keys) != count:
+            raise ValueError(f"point set keys have shape {keys.shape}, expected ({count}, E)")
+        frames = np.asarray(self.frames, dtype=np.float32)
+        if frames.shape != (count, 3, 3):
+            raise ValueError(f"point set frames have shape {frames.shape}, expected ({count}, 3, 3)")
+        for name, value in (("points", points), ("keys", keys), ("frames", frames)):
+            object.__setattr__(self, name, value)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+@dataclass(frozen=True)
+class InferenceParams:
+    """Parameters of stages 2-6. The paper's four swept symbols keep their names.
+
+    k (k): HEALPix SO(3) grid level, 72 * 8^k cells (k = 4: 294,912 cells, ~4.5 deg to a centre).
+    tau_corr (τ_corr): keep X with p(X|x) >= tau_corr * max_Y p(Y|x).
+    tau_dens (τ_dens): keep hypotheses whose cell holds MORE than tau_dens hypotheses.
+    tau_score (τ_score): keep poses with γ >= tau_score * max γ.
+    mask_threshold: pixels with mask probability >= this are queried for correspondences.
+    max_matches_per_pixel: at most this many of a pixel's τ_corr matches make hypotheses, drawn
+        uniformly (:func:`limit_matches_per_row`). τ_corr alone keeps a whole ring of points on a
+        continuous symmetry (~80 of 3,000 points) and most of P where a descriptor is flat; 64
+        keeps the ring's spread and bounds the hypotheses at about 64 per pixel.
+    max_groups: PnP on at most this many cells, densest first (ties: lower cell index). 128 because
+        a well-localised mode spreads over a handful of neighbouring cells (one pose each), and a
+        continuous symmetry spreads its hypotheses along a ring of ~2π / 4.5° ≈ 80 cells at k = 4:
+        128 covers that ring, or ~10-20 discrete modes, at ~0.2-0.4 ms per group (measured 7 ms
+        for 40 groups of up to 256 points, 1 thread).
+        Cells beyond the 128 densest have little support and would mostly be cut by τ_score.
+    max_group_points: a group with more correspondences is thinned to this many, evenly spaced in
+        pixel order (so spatially spread); RANSAC cost grows with the group, accuracy hardly does.
+    pnp_method / pnp_fallback: OpenCV solver for the RANSAC minimal sets ("ap3p", "p3p", "epnp",
+        "sqpnp", "iterative"); the fallback is tried when the first finds no pose (None: none).
+    ransac_reprojection_error: inlier threshold in crop pixels. 4 px ≈ the model point spacing in
+        96-128 px crops (2k-5k points) plus the descriptor's neighbour ambiguity.
+    ransac_iterations / ransac_confidence: RANSAC budget; OpenCV stops early once the confidence
+        is reached.
+    min_inliers: poses with fewer RANSAC inliers are dropped (a 4-point minimal set is always
+        self-consistent, so 4 inliers prove nothing).
+    refine: Levenberg-Marquardt refinement of each pose on its inliers (cv2.solvePnPRefineLM).
+        Off: OpenCV already refits each pose on its inliers (EPnP after AP3P), and LM doubled
+        the PnP time without changing the top pose's error on the synthetic crops.
+    zbuffer_splat_radius / zbuffer_tolerance_px: the scoring z-buffer. A projected point is
+        visible if its depth is within the tolerance of the nearest point projecting onto its pixel
+        or, with splat radius r, onto any pixel within r (Chebyshev) of it. The tolerance is in
+        pixel footprints at the object, tolerance_px * t_z / f mm per pose (scale-free across
+        crops). (0, 0) is the plain point z-buffer: only the nearest point per pixel (and exact
+        ties). The default (1, 3) is there because the model points are sparse (2k-5k points, about
+        one front point per mask pixel): in a plain z-buffer back-face points show through the gaps
+        between front points; on the test box a third of the "visible" points were back-face ones,
+        and r = 1 cuts that to ~3% (γ_desc of the true pose 0.14 -> 0.73). The 3-footprint
+        tolerance keeps slanted front surfaces (depth changing by up to ~2 footprints per pixel at
+        60 deg) from hiding themselves; surfaces behind by more than ~3 footprints (5 mm at
+        t_z / f = 1.7 mm) are hidden.
+    score_descriptors_outside_mask: γ_desc at pixels outside the predicted mask. False (default):
+        log p there is taken as uniform, -log N, a zero term: the descriptors were only trained on
+        object pixels (InfoNCE over mask pixels), a pose reaching off the object is already
+        penalised by γ_mask, and the union of pixels a pose set hits is 2-3x the mask, each extra
+        pixel costing N exps (scoring 200 poses: ~3x slower with True).
+    chunk_pixels: mask pixels per matching chunk ((chunk_pixels, N) float32 exp buffer; 128 keeps
+        it in cache, measured ~1.5x faster than 512 at N = 4000).
+    chunk_elements: poses × points per scoring chunk (200k: ~25% faster than 1M at N = 4000,
+        the (P, N) temporaries stay nearer the cache).
+    seed: cv2.setRNGSeed before every RANSAC call, so each group's result is deterministic and
+        independent of the others.
+    """
+
+    k: int = 4
+    tau_corr: float = 0.65
+    tau_dens: float = 10
+    tau_score: float = 0.9
+    mask_threshold: float = 0.5
+    max_matches_per_pixel: int = 64
+    max_groups: int = 128
+    max_group_points: int = 256
+    pnp_method: str = "ap3p"
+    pnp_fallback: str | None = "epnp"
+    ransac_reprojection_error: float = 4.0
+    ransac_iterations: int = 150
+    ransac_confidence: float = 0.99
+    min_inliers: int = 6
+    refine: bool = False
+    zbuffer_splat_radius: int = 1
+    zbuffer_tolerance_px: float = 3.0
+    score_descriptors_outside_mask: bool = False
+    chunk_pixels: int = 128
+    chunk_elements: int = 200_000
+    seed: int = 0
+
+    def __post_init__(self):
+        if int(self.k) != self.k or not 0 <= self.k <= 9:
+            raise ValueError(f"k (grid level) must be an integer in 0..9, got {self.k}")
+        if not 0.0 < self.tau_corr <= 1.0:
+            raise ValueError(f"tau_corr must be in (0, 1], got {self.tau_corr}")
+        if self.tau_dens < 0:
+            raise ValueError(f"tau_dens must be >= 0, got {self.tau_dens}")
+        if not 0.0 <= self.tau_score <= 1.0:
+            raise ValueError(f"tau_score must be in [0, 1], got {self.tau_score}")
+        for name in ("pnp_method", "pnp_fallback"):
+            value = getattr(self, name)
+            if value is not None and value not in _PNP_FLAGS:
+                raise ValueError(f"{name} {value!r} is not one of {', '.join(_PNP_FLAGS)}")
+        for name in ("max_groups", "max_matches_per_pixel", "max_group_points", "ransac_iterations", "chunk_pixels",
+                     "chunk_elements"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.zbuffer_splat_radius < 0 or self.zbuffer_tolerance_px < 0:
+            raise ValueError("zbuffer_splat_radius and zbuffer_tolerance_px must be >= 0, got "
+                             f"{self.zbuffer_splat_radius} and {self.zbuffer_tolerance_px}")
+        if self.max_group_points < 4:
+            raise ValueError(f"max_group_points must be >= 4 (PnP needs 4 points), got {self.max_group_points}")
+
+
+@dataclass(frozen=True, eq=False)
+class Correspondences:
+    """Stage 2 output. pixel (C,) int64 flat pixel index (row * W + column); uv (C, 2) float64
+    pixel coordinates (column, row); point (C,) int64 model point index. The correspondences are
+    ordered by pixel (row-major), then by point index. mask_pixel (M,) int64 flat indices of the
+    mask pixels; log_probability (M, N) float32 log p(X|x) of every model point at each mask pixel
+    (the log-softmax, kept for scoring: M * N * 4 bytes, 40 MB at 2000 pixels x 5000 points)."""
+
+    pixel: np.ndarray
+    uv: np.ndarray
+    point: np.ndarray
+    mask_pixel: np.ndarray
+    log_probability: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class InferenceResult:
+    """The pose distribution of one crop, sorted by score descending.
+
+    R (n, 3, 3) R_{C<-O}, t (n, 3) mm, in the crop camera; scores (n,) γ = gamma_desc + gamma_mask
+    (each (n,)); timing: seconds per stage ("correspondences", "hypotheses", "density", "pnp",
+    "scoring"); counts: diagnostics ("mask_pixels", "correspondences", "hypotheses_kept",
+    "dense_cells", "groups", "pnp_poses", "poses_before_score", "poses_after_score").
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    scores: np.ndarray
+    gamma_desc: np.ndarray
+    gamma_mask: np.ndarray
+    timing: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+
+# --------------------------------------------------------------------------------------------
+# Stage 2: correspondences
+# --------------------------------------------------------------------------------------------
+
+
+def select_correspondences(query: np.ndarray, keys: np.ndarray, tau_corr: float,
+                           chunk_pixels: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All (pixel, point) pairs with p(X|x) >= τ_corr · max_Y p(Y|x), p = softmax over the points.
+
+    query (M, E) float32 pixel descriptors, keys (N, E) float32. The ratio test is
+    logit(X) >= max_Y logit(Y) + log τ_corr (the softmax normaliser cancels). Returns
+    (row (C,) int64 index into query, point (C,) int64, log_probability (M, N) float32, the
+    log-softmax of the logits per row). Chunked over pixels (the chunk's exp buffer stays in cache).
+    """
+    query = np.asarray(query, dtype=np.float32)
+    keys_t = np.ascontiguousarray(np.asarray(keys, dtype=np.float32).T)
+    log_ratio = np.float32(np.log(tau_corr))
+    log_probability = np.empty((len(query), keys_t.shape[1]), dtype=np.float32)
+    scratch = np.empty((min(chunk_pixels, len(query)), keys_t.shape[1]), dtype=np.float32)
+    rows, points = [], []
+    for start in range(0, len(query), chunk_pixels):
+        block = log_probability[start:start + chunk_pixels]
+        np.matmul(query[start:start + chunk_pixels], keys_t, out=block)  # logits (c, N)
+        best = block.max(axis=1, keepdims=True)
+        row, point = np.nonzero(block >= best + log_ratio)
+        rows.append(row + start)
+        points.append(point)
+        shifted = scratch[:len(block)]
+        np.subtract(block, best, out=shifted)
+        np.exp(shifted, out=shifted)
+        block -= best + np.log(shifted.sum(axis=1, keepdims=True))  # log-softmax
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), log_probability
+    return np.concatenate(rows).astype(np.int64), np.concatenate(points).astype(np.int64), log_probability
+
+
+def log_normaliser(query: np.ndarray, keys: np.ndarray, chunk_pixels: int = 128) -> np.ndarray:
+    """logsumexp_Y (query @ keys.T) per row: (M,) float32 for query (M, E), keys (N, E)."""
+    query = np.asarray(query, dtype=np.float32)
+    keys_t = np.ascontiguousarray(np.asarray(keys, dtype=np.float32).T)
+    out = np.empty(len(query), dtype=np.float32)
+    for start in range(0, len(query), chunk_pixels):
+        logits = query[start:start + chunk_pixels] @ keys_t
+        best = logits.max(axis=1)
+        logits -= best[:, None]
+        np.exp(logits, out=logits)
+        out[start:start + len(logits)] = best + np.log(logits.sum(axis=1))
+    return out
+
+
+def limit_matches_per_row(row: np.ndarray, point: np.ndarray, limit: int, seed: int = 0
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """About ``limit`` matches per row (C,) ordered by row: each match of a row with n > limit
+    matches is kept with probability limit / n (deterministic for a seed; order kept).
+
+    Uniform thinning, not the top ``limit`` logits: on a continuous symmetry a pixel's matches are
+    a ring of equally likely points, and the top logits would favour whichever part of the ring
+    the keys happen to score highest, for every pixel alike. Bernoulli thinning costs one random
+    number per match of the crowded rows (no sort).
+    """
+    if len(row) == 0:
+        return row, point
+    counts = np.bincount(row)
+    if counts.max() <= limit:
+        return row, point
+    crowded = np.flatnonzero(counts[row] > limit)
+    keep = np.ones(len(row), dtype=bool)
+    draw = np.random.default_rng(seed).random(len(crowded))
+    keep[crowded] = draw * counts[row[crowded]] < limit
+    return row[keep], point[keep]
+
+
+def find_correspondences(stage1: Stage1Output, points: PointSet, params: InferenceParams) -> Correspondences:
+    """Stage 2 on a crop: query the pixels with mask >= params.mask_threshold (see
+    :func:`select_correspondences`)."""
+    width = stage1.width
+    mask_pixel = np.flatnonzero(stage1.mask.ravel() >= params.mask_threshold).astype(np.int64)
+    query = stage1.descriptors.reshape(-1, stage1.descriptors.shape[-1])[mask_pixel]
+    row, point, log_probability = select_correspondences(query, points.keys, params.tau_corr, params.chunk_pixels)
+    row, point = limit_matches_per_row(row, point, params.max_matches_per_pixel, params.seed)
+    pixel = mask_pixel[row]
+    uv = np.stack([pixel % width, pixel // width], axis=1).astype(np.float64)
+    return Correspondences(pixel=pixel, uv=uv, point=point, mask_pixel=mask_pixel, log_probability=log_probability)
+
+
+# --------------------------------------------------------------------------------------------
+# Stages 3-4: rotation hypotheses and the density filter
+# --------------------------------------------------------------------------------------------
+
+
+def rotation_hypotheses(pixel_frames: np.ndarray, point_frames: np.ndarray) -> np.ndarray:
+    """R_{C<-O} = ψ_LF(x) · P_f(X): (C, 3, 3) from pixel frames R_{C<-L} (C, 3, 3) and point frames
+    R_{L<-O} (C, 3, 3), one pair per correspondence."""
+    return np.matmul(pixel_frames, point_frames)
+
+
+def density_filter(R: np.ndarray, k: int, tau_dens: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bin hypotheses R (C, 3, 3) in the SO(3) grid G_k; a hypothesis is kept if its cell holds
+    more than τ_dens hypotheses.
+
+    Returns (cells (U,) int64 distinct occupied cells ascending, counts (U,) hypotheses per cell,
+    cell_of (C,) int64 index into ``cells`` of each hypothesis). Kept: ``counts[cell_of] > tau_dens``.
+    """
+    if len(R) == 0:
+        empty = np.zeros(0, np.int64)
+        return empty, empty, empty
+    cell = rotation_to_cell(R, k)
+    cells, cell_of, counts = np.unique(cell, return_inverse=True, return_counts=True)
+    return cells, counts, cell_of.reshape(-1)
+
+
+def dense_groups(counts: np.ndarray, cell_of: np.ndarray, tau_dens: float, max_groups: int) -> list[np.ndarray]:
+    """Hypothesis indices per dense cell (count > τ_dens): at most ``max_groups`` groups, densest
+    first (ties: lower cell), each group's indices ascending. counts (U,), cell_of (C,)."""
+    dense = np.flatnonzero(counts > tau_dens)
+    dense = dense[np.argsort(-counts[dense], kind="stable")][:max_groups]
+    order = np.argsort(cell_of, kind="stable")  # hypotheses grouped by cell, ascending within
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    return [order[starts[u]:starts[u + 1]] for u in dense]
+
+
+# --------------------------------------------------------------------------------------------
+# Stage 5: PnP per group
+# --------------------------------------------------------------------------------------------
+
+
+def _solve_pnp_ransac(object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray,
+                      method: str, params: InferenceParams):
+    """(rvec (3,), tvec (3,), inliers (m,)) or None."""
+    cv2.setRNGSeed(params.seed)
+    try:
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            object_points, image_points, K, None,
+            iterationsCount=params.ransac_iterations,
+            reprojectionError=params.ransac_reprojection_error,
+            confidence=params.ransac_confidence, flags=_PNP_FLAGS[method])
+    except cv2.error:  # degenerate configurations (collinear, repeated points)
+        return None
+    if not ok or inliers is None or len(inliers) < params.min_inliers:
+        return None
+    return rvec.reshape(3), tvec.reshape(3), inliers.reshape(-1)
+
+
+def solve_group_poses(uv: np.ndarray, model_points: np.ndarray, K: np.ndarray, groups: list[np.ndarray],
+                      params: InferenceParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PnP-RANSAC per group of correspondences.
+
+    uv (C, 2) pixel coordinates, model_points (C, 3) mm (the correspondences' 3D points), K (3, 3),
+    groups: index arrays into the correspondences. Groups under 4 points are skipped; poses with
+    t_z <= 0, non-finite values or |t| >= MAX_TRANSLATION_MM are dropped. Returns (R (G, 3, 3), t (G, 3) mm, group (G,) int64
+    index into ``groups`` of each pose), in group order.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    rvecs, tvecs, solved = [], [], []
+    methods = [params.pnp_method]
+    if params.pnp_fallback not in (None, params.pnp_method):
+        methods.append(params.pnp_fallback)
+    for index, members in enumerate(groups):
+        if len(members) < 4:
+            continue
+        if len(members) > params.max_group_points:
+            members = members[np.linspace(0, len(members) - 1, params.max_group_points).round().astype(np.int64)]
+        object_points = np.ascontiguousarray(model_points[members], dtype=np.float64)
+        image_points = np.ascontiguousarray(uv[members], dtype=np.float64)
+        for method in methods:
+            found = _solve_pnp_ransac(object_points, image_points, K, method, params)
+            if found is not None:
+                break
+        if found is None:
+            continue
+        rvec, tvec, inliers = found
+        if params.refine and len(inliers) >= 4:
+            rvec, tvec = cv2.solvePnPRefineLM(object_points[inliers], image_points[inliers], K, None,
+                                              rvec.reshape(3, 1).copy(), tvec.reshape(3, 1).copy())
+        rvecs.append(np.reshape(rvec, 3))
+        tvecs.append(np.reshape(tvec, 3))
+        solved.append(index)
+    if not solved:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+    R = rotation_vector_to_matrix(np.asarray(rvecs))
+    t = np.asarray(tvecs)
+    # A degenerate group can put the object kilometres away: not a pose of anything in the crop.
+    good = (np.isfinite(R).all(axis=(1, 2)) & np.isfinite(t).all(axis=1) & (t[:, 2] > 0)
+            & (np.abs(t).max(axis=1, initial=0.0) < MAX_TRANSLATION_MM))
+    return R[good], t[good], np.asarray(solved, dtype=np.int64)[good]
+
+
+# --------------------------------------------------------------------------------------------
+# Stage 6: scoring
+# --------------------------------------------------------------------------------------------
+
+
+def visible_projections(model_points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
+                        height: int, width: int, depth_tolerance: float | np.ndarray = 0.0,
+                        splat_radius: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Z-buffered projections of all model points under every pose.
+
+    model_points (N, 3) mm, R (P, 3, 3), t (P, 3) mm, K (3, 3). A point counts if it lies in front
+    of the camera (z > 0), projects inside the crop (nearest pixel centre = round(u), round(v)) and
+    its depth is within ``depth_tolerance`` mm (scalar or (P,) per pose) of the nearest point
+    projecting onto the same pixel under the same pose (0: only the nearest, and exact ties).
+    With ``splat_radius`` r > 0 a point also occludes the (2r + 1)^2 pixels around its own (a
+    point stands for a surface patch, so sparse front points no longer let back-face points show
+    through their gaps; then use a tolerance of a few pixel footprints, so that slanted front
+    surfaces do not hide themselves). Returns (pose (V,), point (V,), pixel (V,)) int64,
+    pixel = row * width + column, ordered by pose then point.
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+    K = np.asarray(K, dtype=np.float64)
+    poses, count = len(R), len(model_points)
+    # Homogeneous pixels K (R X + t) as one matrix product; K's last row is (0, 0, 1), so the
+    # third coordinate is the depth.
+    projection = (K @ R).astype(np.float32).reshape(poses * 3, 3)
+    offset = (t @ K.T).astype(np.float32)
+    homogeneous = (projection @ np.asarray(model_points, dtype=np.float32).T).reshape(poses, 3, count)
+    homogeneous += offset[:, :, None]
+    depth = homogeneous[:, 2]                                      # (P, N)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse_depth = np.float32(1) / depth
+        u = homogeneous[:, 0] * inverse_depth
+        v = homogeneous[:, 1] * inverse_depth
+        # The nearest pixel centre round(u) is inside iff -0.5 <= u < width - 0.5 (NaN fails).
+        inside = (depth > 0) & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+    pose, point = np.nonzero(inside)
+    # u + 0.5 >= 0 inside, so truncation is the floor; int32 halves the index traffic.
+    column = (u[pose, point] + np.float32(0.5)).astype(np.int32)
+    row = (v[pose, point] + np.float32(0.5)).astype(np.int32)
+    depth = depth[pose, point]
+    if len(pose) == 0:
+        return pose, point, np.zeros(0, np.int64)
+    # Z-buffer over (pose, pixel) slots, restricted to the box the projections cover.
+    r = int(splat_radius)
+    top, left = int(row.min()), int(column.min())
+    box_height, box_width = int(row.max()) - top + 1, int(column.max()) - left + 1
+    index_type = np.int32 if poses * box_height * box_width < 2 ** 31 else np.int64
+    slot = pose.astype(index_type) * (box_height * box_width)
+    slot += (row - top) * box_width
+    slot += column - left
+    nearest = np.full(poses * box_height * box_width, np.inf, dtype=np.float32)
+    np.minimum.at(nearest, slot, depth)
+    if r > 0:
+        nearest = _min_filter(nearest.reshape(poses, box_height, box_width), r).reshape(-1)
+    if np.ndim(depth_tolerance) == 0:
+        visible = depth <= nearest[slot] + np.float32(depth_tolerance)
+    else:
+        visible = depth <= nearest[slot] + np.asarray(depth_tolerance, dtype=np.float32)[pose]
+    pixel = row[visible].astype(np.int64) * width + column[visible]
+    return pose[visible], point[visible], pixel
+
+
+def _min_filter(depth: np.ndarray, radius: int) -> np.ndarray:
+    """Minimum over the (2r + 1)^2 window of each pixel: depth (P, H, W) -> (P, H, W), separable
+    (outside the array counts as +inf)."""
+    padded = np.pad(depth, [(0, 0), (radius, radius), (radius, radius)], constant_values=np.inf)
+    height, width = depth.shape[1:]
+    rows = padded[:, :height].copy()
+    for shift in range(1, 2 * radius + 1):
+        np.minimum(rows, padded[:, shift:shift + height], out=rows)
+    out = rows[:, :, :width].copy()
+    for shift in range(1, 2 * radius + 1):
+        np.minimum(out, rows[:, :, shift:shift + width], out=out)
+    return out
+
+
+def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: PointSet,
+                params: InferenceParams, matches: Correspondences | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """γ_desc and γ_mask (each (P,)) of poses R (P, 3, 3), t (P, 3) mm.
+
+    Over the visible projected model points (:func:`visible_projections`, tolerance
+    params.zbuffer_tolerance_px * t_z / f): γ_desc = mean log p(X | pixel) / log N + 1 (1 for a
+    certain match, 0 for a uniform softmax), γ_mask = mean mask probability at the pixels. Poses
+    with no visible point get -inf for both. log p at the mask pixels comes from stage 2
+    (``matches``; recomputed when None). At other pixels it is taken as uniform, -log N (a zero
+    term), unless params.score_descriptors_outside_mask. Chunked over poses
+    (params.chunk_elements poses × points at once).
+    """
+    height, width = stage1.height, stage1.width
+    if matches is None:
+        matches = find_correspondences(stage1, points, params)
+    count = len(points)
+    row_of_pixel = np.full(height * width, -1, dtype=np.int64)
+    row_of_pixel[matches.mask_pixel] = np.arange(len(matches.mask_pixel))
+    log_probability = matches.log_probability.reshape(-1)
+    descriptors = stage1.descriptors.reshape(height * width, -1)
+    mask = stage1.mask.reshape(-1)
+    outside_normaliser = np.full(height * width, np.nan, dtype=np.float32)  # filled on demand
+    focal = 0.5 * (stage1.K[0, 0] + stage1.K[1, 1])
+    poses = len(R)
+    gamma_desc = np.full(poses, -np.inf)
+    gamma_mask = np.full(poses, -np.inf)
+    chunk = max(1, params.chunk_elements // max(1, count))
+    for start in range(0, poses, chunk):
+        stop = min(poses, start + chunk)
+        tolerance = params.zbuffer_tolerance_px * t[start:stop, 2] / focal
+        pose, point, pixel = visible_projections(points.points, R[start:stop], t[start:stop], stage1.K,
+                                                 height, width, tolerance, params.zbuffer_splat_radius)
+        row = row_of_pixel[pixel]
+        known = row >= 0
+        log_likelihood = np.full(len(pixel), -np.log(count), dtype=np.float32)
+        log_likelihood[known] = log_probability[row[known] * count + point[known]]
+        if params.score_descriptors_outside_mask and not known.all():
+            other_pixel, other_point = pixel[~known], point[~known]
+            missing = np.unique(other_pixel[np.isnan(outside_normaliser[other_pixel])])
+            if len(missing):
+                outside_normaliser[missing] = log_normaliser(descriptors[missing], points.keys, params.chunk_pixels)
+            logit = np.einsum("ve,ve->v", descriptors[other_pixel], points.keys[other_point])
+            log_likelihood[~known] = logit - outside_normaliser[other_pixel]
+        visible = np.bincount(pose, minlength=stop - start)
+        seen = visible > 0
+        desc_sum = np.bincount(pose, weights=log_likelihood, minlength=stop - start)
+        mask_sum = np.bincount(pose, weights=mask[pixel], minlength=stop - start)
+        gamma_desc[start:stop][seen] = desc_sum[seen] / visible[seen] / np.log(count) + 1.0
+        gamma_mask[start:stop][seen] = mask_sum[seen] / visible[seen]
+    return gamma_desc, gamma_mask
+
+
+def score_filter(scores: np.ndarray, tau_score: float) -> np.ndarray:
+    """Keep mask (P,) bool: finite scores >= τ_score · max score.
+
+    Written as max - (1 - τ_score) · |max| so that a best score <= 0 (possible: γ_desc < 0 when
+    the descriptors favour other points over uniform) still keeps the best pose.
+    """
+    scores = np.asarray(scores, dtype=np.float64)
+    finite = np.isfinite(scores)
+    if not finite.any():
+        return np.zeros(len(scores), dtype=bool)
+    best = scores[finite].max()
+    return finite & (scores >= best - (1.0 - tau_score) * abs(best))
+
+
+# --------------------------------------------------------------------------------------------
+# Top level
+# --------------------------------------------------------------------------------------------
+
+
+def _empty_result(timing: dict, counts: dict) -> InferenceResult:
+    return InferenceResult(R=np.zeros((0, 3, 3)), t=np.zeros((0, 3)), scores=np.zeros(0),
+                           gamma_desc=np.zeros(0), gamma_mask=np.zeros(0), timing=timing, counts=counts)
+
+
+def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = InferenceParams()) -> InferenceResult:
+    """Stages 2-6 on one crop: the pose distribution (poses in the crop camera, sorted by score).
+
+    Empty cases (no mask pixel, no cell over τ_dens, every PnP failing) give an empty result.
+    """
+    if stage1.descriptors.shape[-1] != points.keys.shape[-1]:
+        raise ValueError(f"descriptor size {stage1.descriptors.shape[-1]} does not match the key size "
+                         f"{points.keys.shape[-1]}")
+    timing = dict.fromkeys(("correspondences", "hypotheses", "density", "pnp", "scoring"), 0.0)
+    counts = dict.fromkeys(("mask_pixels", "correspondences", "hypotheses_kept", "dense_cells", "groups",
+                            "pnp_poses", "poses_before_score", "poses_after_score"), 0)
+
+    clock = time.perf_counter()
+    matches = find_correspondences(stage1, points, params)
+    timing["correspondences"] = time.perf_counter() - clock
+    counts["mask_pixels"] = len(matches.mask_pixel)
+    counts["correspondences"] = len(matches.point)
+    if len(matches.point) == 0:
+        return _empty_result(timing, counts)
+
+    clock = time.perf_counter()
+    R_hyp = rotation_hypotheses(stage1.frames.reshape(-1, 3, 3)[matches.pixel], points.frames[matches.point])
+    timing["hypotheses"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    _, cell_counts, cell_of = density_filter(R_hyp, params.k, params.tau_dens)
+    groups = dense_groups(cell_counts, cell_of, params.tau_dens, params.max_groups)
+    timing["density"] = time.perf_counter() - clock
+    dense = cell_counts > params.tau_dens
+    counts["dense_cells"] = int(dense.sum())
+    counts["hypotheses_kept"] = int(cell_counts[dense].sum())
+    counts["groups"] = len(groups)
+    if not groups:
+        return _empty_result(timing, counts)
+
+    clock = time.perf_counter()
+    R, t, _ = solve_group_poses(matches.uv, points.points[matches.point], stage1.K, groups, params)
+    timing["pnp"] = time.perf_counter() - clock
+    counts["pnp_poses"] = len(R)
+    if len(R) == 0:
+        return _empty_result(timing, counts)
+
+    clock = time.perf_counter()
+    gamma_desc, gamma_mask = score_poses(R, t, stage1, points, params, matches)
+    scores = gamma_desc + gamma_mask
+    keep = score_filter(scores, params.tau_score)
+    counts["poses_before_score"] = int(np.isfinite(scores).sum())
+    counts["poses_after_score"] = int(keep.sum())
+    kept = np.flatnonzero(keep)
+    kept = kept[np.argsort(-scores[kept], kind="stable")]
+    timing["scoring"] = time.perf_counter() - clock
+    return InferenceResult(R=R[kept], t=t[kept], scores=scores[kept], gamma_desc=gamma_desc[kept],
+                           gamma_mask=gamma_mask[kept], timing=timing, counts=counts)
+
+
+def infer_single(stage1: Stage1Output, points: PointSet, params: InferenceParams = InferenceParams(),
+                 max_points: int = 1024) -> InferenceResult:
+    """The single-pose baseline on the same network: one PnP-RANSAC over every mask pixel matched
+    to its most likely point (τ_corr = 1, no rotation hypotheses, no density filter; SurfEmb's
+    initial pose without its refinement), scored like the distribution's poses. At most one pose.
+    """
+    timing = dict.fromkeys(("correspondences", "pnp", "scoring"), 0.0)
+    counts = {"mask_pixels": 0, "correspondences": 0, "pnp_poses": 0}
+    clock = time.perf_counter()
+    matches = find_correspondences(stage1, points, replace(params, tau_corr=1.0))
+    timing["correspondences"] = time.perf_counter() - clock
+    counts["mask_pixels"] = len(matches.mask_pixel)
+    counts["correspondences"] = len(matches.point)
+    if len(matches.point) < 4:
+        return _empty_result(timing, counts)
+    clock = time.perf_counter()
+    group = [np.arange(len(matches.point))]
+    R, t, _ = solve_group_poses(matches.uv, points.points[matches.point], stage1.K, group,
+                                replace(params, max_group_points=max(4, max_points)))
+    timing["pnp"] = time.perf_counter() - clock
+    counts["pnp_poses"] = len(R)
+    if len(R) == 0:
+        return _empty_result(timing, counts)
+    clock = time.perf_counter()
+    gamma_desc, gamma_mask = score_poses(R, t, stage1, points, params, matches)
+    timing["scoring"] = time.perf_counter() - clock
+    return InferenceResult(R=R, t=t, scores=gamma_desc + gamma_mask, gamma_desc=gamma_desc, gamma_mask=gamma_mask,
+                           timing=timing, counts=counts)

@@ -1,0 +1,165 @@
+"""The Corr2Distrib adapter: ``bopdist eval --method corr2distrib [--param k=5 ...]``.
+
+Per crop request: the virtual crop camera around the GT box (crops.py), stage 1 (network forward
+on the warped crop; cached per crop on disk), then stages 2-6 (inference.py) with the model's
+point set P (``model_points`` area-uniform surface samples per object and their keys, made once
+per object), and the poses taken back to the real camera.
+
+Stage-1 cache: ``cache_dir/<weights sha256[:16]>/<crop key>.npz`` holding the visible-mask
+probability, descriptors and local frames as float16. Inference always uses the float16 values
+(also when it has just computed them), so a cached and an uncached run give identical poses, and
+a sweep over k / τ_corr / τ_dens / τ_score runs the network once per crop. The crop key hashes
+the image bytes, K, the box, the crop size and padding: a changed image or box is never served a
+stale entry. ``cache_dir=""`` turns the cache off.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import asdict, fields
+from pathlib import Path
+
+import numpy as np
+
+from bopdist_eval.evaluate.harness import CropRequest, PosePrediction
+from bopdist_eval.geometry.surface import sample_surface
+from bopdist_eval.io import DataFileError
+from methods import register
+from methods.corr2distrib.crops import crop_camera, warp
+from methods.corr2distrib.inference import InferenceParams, PointSet, Stage1Output, infer, infer_single
+
+#: The bundled checkpoint: the ``cpu`` preset trained on the synthetic dataset (``make train``).
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "synth-cpu.pt"
+DEFAULT_CACHE = "results/cache/corr2distrib-stage1"
+
+
+@register("corr2distrib")
+class Corr2Distrib:
+    """Corr2Distrib behind the method interface.
+
+    Parameters (``--param``): weights (checkpoint path), k, tau_corr, tau_dens, tau_score and the
+    other :class:`InferenceParams` fields, model_points (|P|; default: the checkpoint's),
+    models (folder of the obj_XXXXXX.ply models P is sampled from; default: the training models),
+    cache_dir (stage-1 cache; "" for none), threads (torch and OpenCV threads).
+    """
+
+    name = "corr2distrib"
+
+    def __init__(self, weights=None, model_points: int | None = None, models: str | None = None,
+                 cache_dir: str = DEFAULT_CACHE, threads: int = 1, seed: int = 0, **inference):
+        import torch
+
+        from methods.corr2distrib.model import Corr2DistribModel, file_sha256
+
+        known = {f.name for f in fields(InferenceParams)}
+        unknown = sorted(set(inference) - known)
+        if unknown:
+            raise DataFileError(f"corr2distrib: unknown parameter(s) {', '.join(unknown)} "
+                                f"(known: weights, model_points, models, cache_dir, threads, seed, "
+                                f"{', '.join(sorted(known))})")
+        types = {f.name: type(f.default) for f in fields(InferenceParams)}
+        converted = {}
+        for key, value in inference.items():
+            kind = types[key]
+            converted[key] = value if value is None or kind is type(None) or isinstance(value, kind) else (
+                (str(value).lower() in ("1", "true", "yes")) if kind is bool else kind(value))
+        self.params = InferenceParams(**converted)
+        self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
+        if not self.weights.exists():
+            raise DataFileError(f"{self.weights}: Corr2Distrib weights not found (train them with `make train`, "
+                                "or pass --param weights=PATH)")
+        self.threads = int(threads)
+        torch.set_num_threads(self.threads)
+        try:
+            import cv2
+
+            cv2.setNumThreads(self.threads)
+        except ImportError:
+            pass
+        self.weights_sha256 = file_sha256(self.weights)
+        self.model = Corr2DistribModel.from_file(self.weights)
+        self.model_points = int(model_points) if model_points else int(self.model.config["model_points"])
+        self.models_dir = Path(models) if models else Path(self.model.config["models"])
+        self.seed = int(seed)
+        self.cache_dir = Path(cache_dir) / self.weights_sha256[:16] if cache_dir else None
+        self._point_sets: dict[int, PointSet] = {}
+
+    def config(self) -> dict:
+        return {"weights": str(self.weights), "weights_sha256": self.weights_sha256,
+                "training": {k: v for k, v in self.model.config.items() if k not in ("centres", "radii")},
+                "model_points": self.model_points, "models": str(self.models_dir), "seed": self.seed,
+                "inference": asdict(self.params)}
+
+    # Point sets ------------------------------------------------------------------------------
+    def point_set(self, obj_id: int) -> PointSet:
+        if obj_id not in self._point_sets:
+            from bopdist_eval.data.models import load_mesh, model_path
+
+            path = model_path(self.models_dir, obj_id)
+            if not path.exists():
+                raise DataFileError(f"{path}: model of object {obj_id} not found")
+            mesh = load_mesh(path)
+            points = sample_surface(mesh.vertices, mesh.faces, self.model_points,
+                                    np.random.default_rng([self.seed, obj_id]))[0]
+            keys = self.model.point_keys(obj_id, points)
+            self._point_sets[obj_id] = PointSet(keys.points, keys.keys, keys.frames)
+        return self._point_sets[obj_id]
+
+    # Stage 1 ---------------------------------------------------------------------------------
+    def _crop_key(self, request: CropRequest) -> str:
+        digest = hashlib.sha256()
+        digest.update(np.ascontiguousarray(request.image).tobytes())
+        digest.update(np.asarray(request.K, np.float64).tobytes())
+        digest.update(np.asarray(request.box, np.float64).tobytes())
+        digest.update(f"{self.model.crop_size} {self.model.padding}".encode())
+        return f"{request.scene_id:06d}_{request.im_id:06d}_{request.inst_id:04d}_{digest.hexdigest()[:20]}"
+
+    def stage1(self, request: CropRequest, camera) -> tuple[Stage1Output, bool]:
+        """(stage-1 outputs in the crop camera, whether they came from the cache)."""
+        path = self.cache_dir / f"{self._crop_key(request)}.npz" if self.cache_dir else None
+        if path is not None and path.exists():
+            try:
+                with np.load(path) as stored:
+                    mask, descriptors, frames = stored["mask"], stored["descriptors"], stored["frames"]
+                return Stage1Output(mask, descriptors, frames, camera.K), True
+            except (OSError, KeyError, ValueError):
+                pass  # an unreadable entry is recomputed and replaced
+        crop = warp(request.image, camera)
+        mask, _, descriptors, frames = self.model.forward(crop)
+        mask, descriptors, frames = (a.astype(np.float16) for a in (mask, descriptors, frames))
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, mask=mask, descriptors=descriptors, frames=frames)
+            tmp.replace(path)
+        return Stage1Output(mask, descriptors, frames, camera.K), False
+
+    def _infer(self, stage1: Stage1Output, points: PointSet):
+        return infer(stage1, points, self.params)
+
+    def predict(self, request: CropRequest) -> PosePrediction:
+        if request.image.ndim == 2:
+            request = CropRequest(**{**request.__dict__, "image": np.repeat(request.image[..., None], 3, axis=2)})
+        clock = time.perf_counter()
+        camera = crop_camera(request.K, request.box, self.model.crop_size, self.model.padding)
+        points = self.point_set(request.obj_id)
+        stage1, cached = self.stage1(request, camera)
+        network = time.perf_counter() - clock
+        result = self._infer(stage1, points)
+        R, t = camera.pose_to_image(result.R, result.t)
+        timing = {("stage1_cached" if cached else "network"): network, **result.timing}
+        return PosePrediction(R=R, t=t, scores=result.scores, weights=None, timing=timing)
+
+
+@register("corr2distrib-single")
+class Corr2DistribSingle(Corr2Distrib):
+    """The single-pose baseline on Corr2Distrib's network (:func:`inference.infer_single`): one
+    PnP-RANSAC over the argmax correspondences of all mask pixels. Same parameters and stage-1
+    cache as ``corr2distrib`` (k, τ_dens and τ_score are unused)."""
+
+    name = "corr2distrib-single"
+
+    def _infer(self, stage1: Stage1Output, points: PointSet):
+        return infer_single(stage1, points, self.params)

@@ -1,0 +1,377 @@
+"""Training Corr2Distrib's query network and keys: ``bopdist train corr2distrib --dataset D``.
+
+Losses (METHOD.md), per batch of crops of the training split (data.py):
+- mask: binary cross-entropy of the visible and amodal mask logits over every crop pixel;
+- descriptors: InfoNCE. For ``positives`` visible pixels x per crop, the positive is the surface
+  point h(x) under x (from the training depth), the negatives are ``negatives`` points drawn
+  area-uniformly on the whole model; logits are raw dot products ψ_d(x)·φ_d(X), cross-entropy
+  with the positive at index 0;
+- local frames: the geodesic angle (radians) between R^gt_{C<-O} and ψ_LF(x)·φ_LF(h(x)),
+  averaged over the same pixels (allocentric: poses are in the crop camera, crops.py).
+Augmentations: exact in-plane rotations, scale and shift (at crop time, data.py), rotations by
+multiples of 90° with the matching camera rotation, and colour (gains, contrast, noise).
+
+Presets (``TrainConfig``): ``cpu`` (what a 2-core machine trains in about an hour, 1 thread)
+and ``paper`` (224 px, full-width ResNet18-UNet, SIREN width 256, 50k points). Everything that
+decides the weights is in the checkpoint's config. Every batch draws from
+``default_rng([seed, step])``, so a resumed run sees the batches an uninterrupted one would.
+OUT/last.pt (resumable, with the optimiser, every ``checkpoint_every`` steps), OUT/model.pt
+(the weights and config only), OUT/losses.csv and OUT/losses.png.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from bopdist_eval.data.datasets import BopDataset
+from bopdist_eval.geometry.surface import sample_surface
+from bopdist_eval.io import DataFileError, atomic_path, atomic_write_text
+from methods.corr2distrib.data import CropParams, CropSet, prepare_crops
+from methods.corr2distrib.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build_networks, load_checkpoint
+from methods.corr2distrib.networks import frames_from_output, parameter_count
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. crop_size/padding: crops (px, crop side / box side); width: UNet channel
+    multiplier of ResNet18's; E = descriptor_dim; frame_repr "axis_angle" (3 channels) or "6d";
+    siren_width/layers: the keys; positives/negatives per crop (InfoNCE); model_points: |P| at
+    inference; steps x batch_size crops; AdamW with lr (keys: lr x key_lr_scale), linear warm-up then
+    cosine decay; siren_omega0: ω0 of the keys' sine layers."""
+
+    preset: str = "cpu"
+    crop_size: int = 96
+    padding: float = 1.25
+    width: float = 0.25
+    descriptor_dim: int = 12
+    frame_repr: str = "6d"
+    siren_width: int = 128
+    siren_layers: int = 3
+    siren_omega0: float = 30.0
+    positives: int = 512
+    negatives: int = 512
+    model_points: int = 3000
+    batch_size: int = 16
+    steps: int = 5000
+    lr: float = 2e-3
+    key_lr_scale: float = 0.05
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    frame_weight: float = 1.0
+    threads: int = 1
+    checkpoint_every: int = 250
+    seed: int = 0
+
+
+PRESETS = {
+    # 96 px, x0.25 UNet (0.9 M parameters) + 8 SIRENs of width 128: ~0.5 s per step of 16 crops on one core.
+    "cpu": TrainConfig(),
+    "paper": TrainConfig(preset="paper", crop_size=224, width=1.0, frame_repr="axis_angle", siren_width=256,
+                         positives=1024, negatives=1024, model_points=50000, steps=100000, lr=1e-3, threads=0),
+}
+
+
+def preset_config(name: str, **overrides) -> TrainConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r} (available: {', '.join(PRESETS)})")
+    known = {f.name: f.type for f in fields(TrainConfig)}
+    for key in overrides:
+        if key not in known:
+            raise ValueError(f"unknown training parameter {key!r} (known: {', '.join(known)})")
+    return replace(PRESETS[name], **overrides)
+
+
+# Batches --------------------------------------------------------------------------------------
+def _rotation_z(quarter_turns: int) -> np.ndarray:
+    c, s = [(1, 0), (0, 1), (-1, 0), (0, -1)][quarter_turns % 4]
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=np.float64)
+
+
+def rotate_quarter(image: np.ndarray, quarter_turns: int) -> np.ndarray:
+    """The crop seen by its camera turned by quarter_turns x 90° about its optical axis
+    (``R -> Rz R``): pixel offsets from the centre turn by the same angle."""
+    return np.rot90(image, -quarter_turns, axes=(0, 1))
+
+
+@dataclass
+class Batch:
+    images: torch.Tensor       # (B, 3, S, S) in [0, 1]
+    visible: torch.Tensor      # (B, S, S) float
+    amodal: torch.Tensor       # (B, S, S) float
+    obj_ids: list[int]
+    pixels: list[np.ndarray]   # per crop (P, 2) (v, u) of the positives
+    points: list[np.ndarray]   # per crop (P, 3) mm: h(x)
+    negatives: list[np.ndarray]  # per crop (Nn, 3) mm
+    R: torch.Tensor            # (B, 3, 3) R_{C<-O} in the crop camera
+
+
+def make_batch(crops: CropSet, surfaces: dict[int, np.ndarray], config: TrainConfig, step: int) -> Batch:
+    rng = np.random.default_rng([config.seed, step])
+    index = rng.integers(0, len(crops), config.batch_size)
+    images, visible, amodal, obj_ids, pixels, points, negatives, rotations = [], [], [], [], [], [], [], []
+    for i in index:
+        turns = int(rng.integers(0, 4))
+        rgb = rotate_quarter(crops.rgb[i], turns).astype(np.float32) / 255.0
+        # Colour: brightness, per-channel gains, contrast about the mean, sensor noise.
+        rgb = rgb * rng.uniform(0.7, 1.3) * rng.uniform(0.85, 1.15, 3)
+        mean = rgb.mean()
+        rgb = (rgb - mean) * rng.uniform(0.7, 1.3) + mean
+        rgb = rgb + rng.normal(0.0, rng.uniform(0.0, 0.04), rgb.shape)
+        images.append(np.clip(rgb, 0.0, 1.0).transpose(2, 0, 1))
+        masks = rotate_quarter(crops.masks[i], turns)
+        visible.append(masks & 1)
+        amodal.append((masks >> 1) & 1)
+        v, u = np.nonzero(masks & 1)
+        pick = rng.integers(0, len(v), config.positives)
+        coords = rotate_quarter(crops.coords[i], turns)
+        obj_id = int(crops.records["obj_id"][i])
+        quantised = coords[v[pick], u[pick]].astype(np.float32)
+        points.append(crops.coord_min[obj_id] + (quantised + 0.5) * crops.coord_scale[obj_id])
+        pixels.append(np.stack([v[pick], u[pick]], axis=1))
+        surface = surfaces[obj_id]
+        negatives.append(surface[rng.integers(0, len(surface), config.negatives)])
+        obj_ids.append(obj_id)
+        rotations.append(_rotation_z(turns) @ crops.records["R"][i])
+    return Batch(torch.from_numpy(np.stack(images).astype(np.float32)),
+                 torch.from_numpy(np.stack(visible).astype(np.float32)),
+                 torch.from_numpy(np.stack(amodal).astype(np.float32)), obj_ids, pixels, points, negatives,
+                 torch.from_numpy(np.stack(rotations).astype(np.float32)))
+
+
+# Losses ---------------------------------------------------------------------------------------
+def geodesic_angle(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
+    """Angles (...,) in radians between rotations (..., 3, 3); clamped for a finite gradient."""
+    trace = (R_a * R_b).sum((-2, -1))
+    return torch.acos(torch.clamp((trace - 1) / 2, -1 + 1e-6, 1 - 1e-6))
+
+
+def losses(query, keys, batch: Batch, config: TrainConfig) -> dict[str, torch.Tensor]:
+    mask_logits, descriptors, frame_channels = query(batch.images)
+    mask_loss = (F.binary_cross_entropy_with_logits(mask_logits[:, 0], batch.visible)
+                 + F.binary_cross_entropy_with_logits(mask_logits[:, 1], batch.amodal))
+    nce, frame = [], []
+    for b, obj_id in enumerate(batch.obj_ids):
+        v, u = torch.from_numpy(batch.pixels[b][:, 0]), torch.from_numpy(batch.pixels[b][:, 1])
+        query_desc = descriptors[b][:, v, u].T                      # (P, E)
+        query_frames = frames_from_output(frame_channels[b][:, v, u].T, config.frame_repr)  # (P, 3, 3)
+        surface = torch.from_numpy(np.concatenate([batch.points[b], batch.negatives[b]]).astype(np.float32))
+        key_desc, key_frame_channels = keys(obj_id, surface)
+        P = len(v)
+        positive = (query_desc * key_desc[:P]).sum(-1, keepdim=True)
+        negative = query_desc @ key_desc[P:].T
+        logits = torch.cat([positive, negative], dim=1)
+        nce.append(F.cross_entropy(logits, torch.zeros(P, dtype=torch.long)))
+        key_frames = frames_from_output(key_frame_channels[:P], config.frame_repr)
+        predicted = query_frames @ key_frames
+        frame.append(geodesic_angle(predicted, batch.R[b].expand_as(predicted)).mean())
+    nce_loss = torch.stack(nce).mean()
+    frame_loss = torch.stack(frame).mean()
+    total = mask_loss + nce_loss + config.frame_weight * frame_loss
+    return {"total": total, "mask": mask_loss, "nce": nce_loss, "frame": frame_loss}
+
+
+# Training -------------------------------------------------------------------------------------
+def object_spheres(dataset: BopDataset, obj_ids: list[int]) -> tuple[list, list]:
+    """Approximate bounding spheres (box centre, largest distance to it) of the models."""
+    centres, radii = [], []
+    for obj_id in obj_ids:
+        points = dataset.model_points(obj_id)
+        centre = 0.5 * (points.min(0) + points.max(0))
+        centres.append(centre.tolist())
+        radii.append(float(np.linalg.norm(points - centre, axis=1).max()))
+    return centres, radii
+
+
+def surface_samples(dataset: BopDataset, obj_ids: list[int], count: int = 20000, seed: int = 0) -> dict:
+    out = {}
+    for obj_id in obj_ids:
+        mesh = dataset.mesh(obj_id)
+        out[obj_id] = sample_surface(mesh.vertices, mesh.faces, count, np.random.default_rng([seed, obj_id]))[0]
+    return out
+
+
+def learning_rate(config: TrainConfig, step: int) -> float:
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+    return config.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+def _save(path: Path, payload: dict) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def write_loss_plot(history: list[list[float]], path: Path) -> None:
+    """losses.png: the total and each loss vs step (moving average over ~2 % of the run)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    array = np.asarray(history, dtype=np.float64)
+    if len(array) == 0:
+        return
+    window = max(1, len(array) // 50)
+    kernel = np.ones(window) / window
+    figure, axis = plt.subplots(figsize=(7, 4), dpi=120)
+    for column, name in enumerate(["total", "mask", "InfoNCE", "frame (rad)"], start=1):
+        values = array[:, column]
+        smooth = np.convolve(values, kernel, mode="valid") if len(values) >= window else values
+        axis.plot(array[window - 1:, 0] if len(values) >= window else array[:, 0], smooth, label=name)
+    axis.set_xlabel("step")
+    axis.set_ylabel("loss")
+    axis.set_yscale("log")
+    axis.grid(True, alpha=0.3)
+    axis.legend()
+    axis.set_title("Corr2Distrib training losses")
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    plt.close(figure)
+    from bopdist_eval.io import atomic_write_bytes
+
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, progress: bool = True,
+          max_steps: int | None = None) -> Path:
+    """Train (or resume) into out_dir; returns OUT/model.pt. max_steps: stop early after this
+    many steps in this call (for tests; the run stays resumable)."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    crops_dir = Path(crops_dir) if crops_dir else out_dir / "crops"
+    crops = prepare_crops(dataset, crops_dir, CropParams(size=config.crop_size, padding=config.padding,
+                                                         seed=config.seed), progress=progress)
+    obj_ids = sorted(int(o) for o in np.unique(crops.records["obj_id"]))
+    centres, radii = object_spheres(dataset, obj_ids)
+    full_config = {**asdict(config), "obj_ids": obj_ids, "centres": centres, "radii": radii,
+                   "dataset": dataset.name, "split": dataset.split, "models": str(dataset.models_dir),
+                   "crops": int(len(crops))}
+    torch.manual_seed(config.seed)
+    query, keys = build_networks(full_config)
+    parameters = list(query.parameters()) + list(keys.parameters())
+    # The keys learn at key_lr_scale x lr: a SIREN's sine arguments move ω0 = 30 times faster than its
+    # weights, and at the query network's rate the keys (and with them InfoNCE) collapse.
+    optimizer = torch.optim.AdamW([{"params": list(query.parameters()), "scale": 1.0},
+                                   {"params": list(keys.parameters()), "scale": config.key_lr_scale}],
+                                  lr=config.lr, weight_decay=config.weight_decay)
+    history: list[list[float]] = []
+    step = 0
+    last = out_dir / "last.pt"
+    if last.exists():
+        checkpoint = load_checkpoint(last)
+        saved = {k: v for k, v in checkpoint["config"].items() if k not in ("crops", "models")}
+        wanted = {k: v for k, v in full_config.items() if k not in ("crops", "models")}
+        if saved != wanted:
+            changed = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+            raise DataFileError(f"{last}: a run with another configuration ({', '.join(changed)} differ); "
+                                "use another --out or remove it")
+        query.load_state_dict(checkpoint["query"])
+        keys.load_state_dict(checkpoint["keys"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        step = int(checkpoint["step"])
+        history = [list(row) for row in checkpoint["history"]]
+    surfaces = surface_samples(dataset, obj_ids, seed=config.seed)
+    query.train()
+    keys.train()
+
+    def payload(with_optimizer: bool) -> dict:
+        out = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": full_config,
+               "query": query.state_dict(), "keys": keys.state_dict(), "step": step, "history": history}
+        if with_optimizer:
+            out["optimizer"] = optimizer.state_dict()
+        return out
+
+    def save_all():
+        _save(last, payload(True))
+        write_loss_csv(history, out_dir / "losses.csv")
+        write_loss_plot(history, out_dir / "losses.png")
+
+    end = config.steps if max_steps is None else min(config.steps, step + max_steps)
+    bar = tqdm(total=config.steps, initial=step, desc="training corr2distrib", disable=not progress)
+    started = time.perf_counter()
+    while step < end:
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(config, step) * group["scale"]
+        batch = make_batch(crops, surfaces, config, step)
+        terms = losses(query, keys, batch, config)
+        optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(parameters, 5.0)
+        optimizer.step()
+        history.append([step] + [float(terms[name].detach()) for name in ("total", "mask", "nce", "frame")])
+        step += 1
+        bar.update(1)
+        if step % 10 == 0:
+            bar.set_postfix(loss=f"{history[-1][1]:.3f}", nce=f"{history[-1][3]:.3f}",
+                            frame=f"{math.degrees(history[-1][4]):.1f}°")
+        if step % config.checkpoint_every == 0 or step == end:
+            save_all()
+    bar.close()
+    if step == 0 or (history and step % config.checkpoint_every and step != end):
+        save_all()
+    query.eval()
+    keys.eval()
+    model_path = out_dir / "model.pt"
+    if step >= config.steps:
+        _save(model_path, payload(False))
+    elapsed = time.perf_counter() - started
+    summary = (f"steps {step}/{config.steps}, {elapsed:.0f} s this call, query {parameter_count(query):,} + keys "
+               f"{parameter_count(keys):,} parameters")
+    atomic_write_text(out_dir / "train_summary.txt", summary + "\n")
+    return model_path
+
+
+def write_loss_csv(history: list[list[float]], path: Path) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(["step", "total", "mask", "nce", "frame_rad"])
+    writer.writerows([int(row[0])] + [f"{value:.6g}" for value in row[1:]] for row in history)
+    atomic_write_text(path, buffer.getvalue())
+
+
+def run_cli(args) -> int:
+    """``bopdist train corr2distrib``: train (or resume), then optionally install model.pt."""
+    import json
+    import shutil
+
+    from bopdist_eval.cli_common import open_dataset
+
+    overrides = {}
+    for item in args.param:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise DataFileError(f"--param {item}: expected KEY=VALUE")
+        try:
+            overrides[key] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[key] = value
+    try:
+        config = preset_config(args.preset, **overrides)
+    except ValueError as error:
+        raise DataFileError(f"bopdist train corr2distrib: {error}") from None
+    dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
+    out = args.out or Path("results") / "train" / f"corr2distrib_{args.dataset}_{args.preset}"
+    model = train(dataset, out, config, crops_dir=args.crops, progress=not args.quiet)
+    print((out / "train_summary.txt").read_text().strip())
+    print(f"wrote {out}/last.pt, model.pt, losses.csv, losses.png")
+    if args.install is not None:
+        args.install.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(args.install) as tmp:
+            shutil.copyfile(model, tmp)
+        print(f"installed {model} as {args.install}")
+    return 0

@@ -1,0 +1,349 @@
+"""Corr2Distrib inference stages 2-6 on synthetic crops rendered from a known pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bopdist_eval.geometry.rotations import axis_angle_matrix, random_rotations, rotation_vector_to_matrix
+from methods.corr2distrib.inference import (
+    InferenceParams,
+    PointSet,
+    Stage1Output,
+    density_filter,
+    dense_groups,
+    infer,
+    rotation_hypotheses,
+    score_filter,
+    score_poses,
+    select_correspondences,
+    visible_projections,
+)
+
+BOX_HALF_EXTENTS = np.array([30.0, 20.0, 12.5])  # a 60 x 40 x 25 mm box
+R_GT = rotation_vector_to_matrix(np.array([[0.6, -0.4, 0.3]]))[0]
+T_GT = np.array([4.0, -3.0, 500.0])
+FLIP_Z = axis_angle_matrix(np.array([0.0, 0.0, 1.0]), np.array([np.pi]))[0]  # the box's 2-fold symmetry
+
+
+def box_surface_points(count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, 3) points uniform by area on the box surface."""
+    a, b, c = BOX_HALF_EXTENTS
+    areas = np.array([b * c, b * c, a * c, a * c, a * b, a * b])
+    face = rng.choice(6, size=count, p=areas / areas.sum())
+    points = rng.uniform(-1.0, 1.0, size=(count, 3)) * BOX_HALF_EXTENTS
+    axis = face // 2
+    sign = np.where(face % 2 == 0, 1.0, -1.0)
+    points[np.arange(count), axis] = sign * BOX_HALF_EXTENTS[axis]
+    return points
+
+
+def smooth_keys(points: np.ndarray, rng: np.random.Generator, symmetry: np.ndarray | None = None, dim: int = 12,
+                length_scale: float = 6.0, key_scale: float = 4.0) -> np.ndarray:
+    """(N, dim) keys that vary smoothly over the surface, like a trained key model's: random
+    Fourier features g of the points (length scale in mm), unit-normalised and scaled (the logit
+    of a point with itself is key_scale^2, so the softmax peaks on the point and its neighbours).
+    With a 2-fold ``symmetry`` S (3, 3), the features are g(X) + g(S X), the same for X and S X."""
+    frequencies = rng.normal(size=(dim, 3)) / length_scale
+    phases = rng.uniform(0.0, 2.0 * np.pi, size=dim)
+    keys = np.sin(points @ frequencies.T + phases)
+    if symmetry is not None:
+        keys += np.sin(points @ symmetry.T @ frequencies.T + phases)
+    return key_scale * keys / np.linalg.norm(keys, axis=1, keepdims=True)
+
+
+def make_point_set(count: int, rng: np.random.Generator, symmetric: bool = False, **key_options) -> PointSet:
+    """Smooth keys, random key frames. With ``symmetric``, the second half is FLIP_Z of the first
+    with the same keys and frames F S^T, so that a pixel matching S X yields the hypothesis R S^T
+    (the symmetric pose) and both poses render the same image."""
+    half = count // 2 if symmetric else count
+    points = box_surface_points(half, rng)
+    frames = random_rotations(half, rng)
+    keys = smooth_keys(points, rng, FLIP_Z if symmetric else None, **key_options)
+    if symmetric:
+        points = np.concatenate([points, points @ FLIP_Z.T])
+        keys = np.concatenate([keys, keys])
+        frames = np.concatenate([frames, frames @ FLIP_Z.T])
+    return PointSet(points=points, keys=keys, frames=frames)
+
+
+def render_stage1(points: PointSet, R: np.ndarray, t: np.ndarray, size: int = 96, focal: float = 400.0,
+                  descriptor_noise: float = 0.0, frame_noise_deg: float = 0.0, outlier_fraction: float = 0.0,
+                  seed: int = 0) -> Stage1Output:
+    """Stage-1 outputs of a near-perfect network, rendered from the point set: each pixel gets the
+    model point projecting nearest to the camera onto it (a point z-buffer, so the pixel <-> point
+    error is at most half a pixel) with its key (plus noise), the frame R F^T of that point (times
+    a small random rotation) and mask 1; pixels no point falls on have mask 0. Outlier pixels get a
+    random point's key and a random frame."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[focal, 0.0, (size - 1) / 2], [0.0, focal, (size - 1) / 2], [0.0, 0.0, 1.0]])
+    camera = points.points @ R.T + t
+    uv = camera @ K.T
+    column = np.floor(uv[:, 0] / uv[:, 2] + 0.5).astype(int)
+    row = np.floor(uv[:, 1] / uv[:, 2] + 0.5).astype(int)
+    inside = np.flatnonzero((column >= 0) & (column < size) & (row >= 0) & (row < size))
+    pixel_of = row[inside] * size + column[inside]
+    order = np.lexsort((camera[inside, 2], pixel_of))  # by pixel, then depth
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = pixel_of[order][1:] != pixel_of[order][:-1]
+    pixels, seen = pixel_of[order][first], inside[order][first]
+
+    dim = points.keys.shape[1]
+    descriptors = np.zeros((size * size, dim), dtype=np.float32)
+    frames = np.tile(np.eye(3, dtype=np.float32), (size * size, 1, 1))
+    mask = np.zeros(size * size, dtype=np.float32)
+    pixel_frames = R @ np.swapaxes(points.frames[seen], 1, 2)
+    if frame_noise_deg > 0:
+        rotvecs = rng.normal(size=(len(pixels), 3)) * np.deg2rad(frame_noise_deg) / np.sqrt(3)
+        pixel_frames = rotation_vector_to_matrix(rotvecs) @ pixel_frames
+    pixel_descriptors = points.keys[seen] + descriptor_noise * rng.normal(size=(len(pixels), dim))
+    outlier = rng.random(len(pixels)) < outlier_fraction
+    pixel_descriptors[outlier] = points.keys[rng.integers(0, len(points), outlier.sum())]
+    pixel_frames[outlier] = random_rotations(int(outlier.sum()), rng)
+    descriptors[pixels] = pixel_descriptors
+    frames[pixels] = pixel_frames
+    mask[pixels] = 1.0
+    return Stage1Output(mask=mask.reshape(size, size), descriptors=descriptors.reshape(size, size, dim),
+                        frames=frames.reshape(size, size, 3, 3), K=K)
+
+
+def rotation_error_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Geodesic angles (N,) between R_a (N, 3, 3) and R_b (3, 3)."""
+    cos = (np.einsum("nij,ij->n", R_a, R_b) - 1.0) / 2.0
+    return np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+@pytest.fixture(scope="module")
+def asymmetric_crop():
+    points = make_point_set(1000, np.random.default_rng(1))
+    stage1 = render_stage1(points, R_GT, T_GT, descriptor_noise=0.3, frame_noise_deg=2.0,
+                           outlier_fraction=0.1, seed=2)
+    return points, stage1
+
+
+def test_recovers_the_ground_truth_pose_as_the_top_pose(asymmetric_crop):
+    points, stage1 = asymmetric_crop
+    result = infer(stage1, points, InferenceParams())
+    assert len(result) >= 1
+    assert result.counts["groups"] > 1  # the frame noise spreads the hypotheses over several cells
+    assert rotation_error_deg(result.R[:1], R_GT)[0] < 2.0
+    assert np.linalg.norm(result.t[0] - T_GT) < 2.0
+    assert np.all(np.diff(result.scores) <= 0)
+    np.testing.assert_allclose(result.scores, result.gamma_desc + result.gamma_mask)
+    assert 1.0 < result.scores[0] <= 2.0
+    assert set(result.timing) == {"correspondences", "hypotheses", "density", "pnp", "scoring"}
+    assert result.counts["poses_after_score"] == len(result) <= result.counts["poses_before_score"]
+
+
+def test_inference_is_deterministic(asymmetric_crop):
+    points, stage1 = asymmetric_crop
+    first, second = infer(stage1, points), infer(stage1, points)
+    np.testing.assert_array_equal(first.R, second.R)
+    np.testing.assert_array_equal(first.t, second.t)
+    np.testing.assert_array_equal(first.scores, second.scores)
+
+
+def test_two_fold_symmetric_object_gives_both_poses():
+    points = make_point_set(1000, np.random.default_rng(3), symmetric=True)
+    stage1 = render_stage1(points, R_GT, T_GT, descriptor_noise=0.1, frame_noise_deg=1.0, seed=4)
+    result = infer(stage1, points, InferenceParams())
+    for R_mode in (R_GT, R_GT @ FLIP_Z.T):
+        close = (rotation_error_deg(result.R, R_mode) < 2.0) & (np.linalg.norm(result.t - T_GT, axis=1) < 2.0)
+        assert close.any()
+    # the two modes are far apart, and score alike (the model's image is the same under both)
+    near_gt = rotation_error_deg(result.R, R_GT) < 2.0
+    assert np.abs(result.scores[near_gt].max() - result.scores[~near_gt].max()) < 0.05
+
+
+def test_tau_corr_selection_matches_brute_force():
+    rng = np.random.default_rng(5)
+    query = (rng.normal(size=(40, 4)) * 1.5).astype(np.float32)
+    keys = (rng.normal(size=(60, 4)) * 1.5).astype(np.float32)
+    for tau_corr in (0.3, 0.65, 0.9):
+        row, point, log_probability = select_correspondences(query, keys, tau_corr, chunk_pixels=7)
+        expected = set()
+        for i in range(len(query)):
+            logits = keys.astype(np.float64) @ query[i].astype(np.float64)
+            probability = np.exp(logits - logits.max())
+            probability /= probability.sum()
+            expected |= {(i, j) for j in np.flatnonzero(probability >= tau_corr * probability.max())}
+        assert set(zip(row.tolist(), point.tolist())) == expected
+        assert len(expected) > len(query) or tau_corr == 0.9  # more than the argmax at low τ_corr
+    logits = query.astype(np.float64) @ keys.T.astype(np.float64)
+    reference = logits - logits.max(1, keepdims=True)
+    reference -= np.log(np.exp(reference).sum(1, keepdims=True))
+    np.testing.assert_allclose(log_probability, reference, atol=1e-4)
+
+
+def test_hypotheses_compose_pixel_and_point_frames(asymmetric_crop):
+    points, stage1 = asymmetric_crop
+    F = points.frames[:5]
+    pixel_frames = R_GT @ np.swapaxes(F, 1, 2)
+    np.testing.assert_allclose(rotation_hypotheses(pixel_frames, F), np.broadcast_to(R_GT, (5, 3, 3)), atol=1e-6)
+
+
+def test_larger_tau_dens_keeps_a_subset_of_the_groups(asymmetric_crop):
+    points, stage1 = asymmetric_crop
+    flat_frames = stage1.frames.reshape(-1, 3, 3)
+    mask_pixels = np.flatnonzero(stage1.mask.ravel() >= 0.5)
+    row, point, _ = select_correspondences(stage1.descriptors.reshape(-1, 12)[mask_pixels], points.keys, 0.65)
+    hypotheses = rotation_hypotheses(flat_frames[mask_pixels[row]], points.frames[point])
+    _, counts, cell_of = density_filter(hypotheses, 4, 0)
+    previous_kept, previous_groups = None, None
+    for tau_dens in (0, 5, 10, 20, 40):
+        kept = int(counts[counts > tau_dens].sum())
+        groups = {tuple(g) for g in dense_groups(counts, cell_of, tau_dens, max_groups=10**6)}
+        assert all(len(g) > tau_dens for g in groups)
+        if previous_groups is not None:
+            assert kept <= previous_kept and groups <= previous_groups
+        previous_kept, previous_groups = kept, groups
+    assert 0 < len(previous_groups) < len({tuple(g) for g in dense_groups(counts, cell_of, 0, 10**6)})
+    counts_by_tau = [infer(stage1, points, InferenceParams(tau_dens=tau)).counts for tau in (5, 10, 20)]
+    assert [c["hypotheses_kept"] for c in counts_by_tau] == sorted([c["hypotheses_kept"] for c in counts_by_tau])[::-1]
+
+
+def test_larger_tau_score_keeps_a_subset_of_the_poses(asymmetric_crop):
+    points, stage1 = asymmetric_crop
+    previous = None
+    sizes = []
+    for tau_score in (0.0, 0.8, 0.9, 0.95, 1.0):
+        result = infer(stage1, points, InferenceParams(tau_score=tau_score))
+        poses = {tuple(np.round(np.concatenate([R.ravel(), t]), 9)) for R, t in zip(result.R, result.t)}
+        if previous is not None:
+            assert poses <= previous
+        previous = poses
+        sizes.append(len(result))
+        assert np.all(result.scores >= tau_score * result.scores.max() - 1e-12)
+    assert sizes[-1] >= 1 and sizes[0] > sizes[-1]
+
+
+def test_score_filter_keeps_the_best_even_when_scores_are_negative():
+    np.testing.assert_array_equal(score_filter(np.array([1.0, 0.95, 0.5, -np.inf]), 0.9), [True, True, False, False])
+    np.testing.assert_array_equal(score_filter(np.array([-1.0, -1.05, -2.0]), 0.9), [True, True, False])
+    assert not score_filter(np.array([-np.inf]), 0.9).any()
+
+
+def test_empty_inputs_give_an_empty_result(asymmetric_crop):
+    points, stage1 = asymmetric_crop
+    no_mask = Stage1Output(mask=np.zeros_like(stage1.mask), descriptors=stage1.descriptors,
+                           frames=stage1.frames, K=stage1.K)
+    cases = [
+        (no_mask, InferenceParams()),
+        (stage1, InferenceParams(tau_dens=10**9)),  # no cell over τ_dens
+        (stage1, InferenceParams(min_inliers=10**6, pnp_fallback=None)),  # every PnP "fails"
+    ]
+    for crop, params in cases:
+        result = infer(crop, points, params)
+        assert len(result) == 0
+        assert result.R.shape == (0, 3, 3) and result.t.shape == (0, 3) and result.scores.shape == (0,)
+    assert infer(no_mask, points).counts["mask_pixels"] == 0
+
+
+def test_zbuffer_keeps_only_the_nearest_point_per_pixel():
+    K = np.array([[10.0, 0.0, 2.0], [0.0, 10.0, 2.0], [0.0, 0.0, 1.0]])
+    model_points = np.array([
+        [0.0, 0.0, 10.0],   # pixel (2, 2), depth 10
+        [0.0, 0.0, 20.0],   # same pixel, depth 20: hidden under the identity pose
+        [2.0, 0.0, 10.0],   # pixel (4, 2)
+        [0.0, 0.0, -5.0],   # behind the camera (in front under the flip, hidden behind point 1)
+        [10.0, 0.0, 10.0],  # u = 12: outside the 5 x 5 crop (u = -3 under the flip)
+    ])
+    flip = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), np.array([np.pi]))[0]  # then point 1 is nearer
+    R = np.stack([np.eye(3), flip])
+    t = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 30.0]])
+    pose, point, pixel = visible_projections(model_points, R, t, K, 5, 5)
+    assert list(zip(pose.tolist(), point.tolist())) == [(0, 0), (0, 2), (1, 1), (1, 2)]
+    assert pixel.tolist() == [2 * 5 + 2, 2 * 5 + 4, 2 * 5 + 2, 2 * 5 + 1]
+    # points 0 and 1 are 10 mm apart: a 10 mm tolerance lets both count
+    pose, point, _ = visible_projections(model_points, R[:1], t[:1], K, 5, 5, depth_tolerance=10.0)
+    assert point.tolist() == [0, 1, 2]
+
+
+def test_splatted_zbuffer_hides_points_behind_a_neighbouring_front_point():
+    K = np.array([[10.0, 0.0, 2.0], [0.0, 10.0, 2.0], [0.0, 0.0, 1.0]])
+    model_points = np.array([
+        [0.0, 0.0, 10.0],   # pixel (2, 2), depth 10
+        [2.0, 0.0, 20.0],   # pixel (3, 2), depth 20: seen through the gap by a plain z-buffer
+        [4.0, 0.0, 20.0],   # pixel (4, 2): two pixels from the front point
+        [1.0, 0.0, 10.5],   # u = 2 + 10 / 10.5 = 2.95: pixel (3, 2), depth 10.5
+    ])
+    plain = visible_projections(model_points[:3], np.eye(3)[None], np.zeros((1, 3)), K, 5, 5)[1]
+    assert plain.tolist() == [0, 1, 2]
+    splat = visible_projections(model_points, np.eye(3)[None], np.zeros((1, 3)), K, 5, 5,
+                                depth_tolerance=1.0, splat_radius=1)[1]
+    # point 1 is hidden by point 0 next to it; point 3 (same surface, 0.5 mm behind) stays visible
+    assert splat.tolist() == [0, 3]
+    splat = visible_projections(model_points[:3], np.eye(3)[None], np.zeros((1, 3)), K, 5, 5,
+                                depth_tolerance=1.0, splat_radius=1)[1]
+    assert splat.tolist() == [0, 2]
+
+
+def test_scores_are_the_mean_log_likelihood_and_mask_over_visible_points():
+    K = np.array([[10.0, 0.0, 2.0], [0.0, 10.0, 2.0], [0.0, 0.0, 1.0]])
+    model_points = np.array([[0.0, 0.0, 10.0], [0.0, 0.0, 20.0], [1.0, 0.0, 10.0]])
+    keys = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 0.0]], dtype=np.float32)
+    points = PointSet(points=model_points, keys=keys, frames=np.tile(np.eye(3), (3, 1, 1)))
+    descriptors = np.zeros((5, 5, 2), dtype=np.float32)
+    descriptors[2, 2] = keys[0]
+    descriptors[2, 3] = keys[1]  # the wrong key for the point seen there
+    mask = np.zeros((5, 5), dtype=np.float32)
+    mask[2, 2], mask[2, 3] = 1.0, 0.5
+    stage1 = Stage1Output(mask=mask, descriptors=descriptors, frames=np.zeros((5, 5, 3, 3)), K=K)
+    params = InferenceParams(zbuffer_splat_radius=0, zbuffer_tolerance_px=0.0)
+    gamma_desc, gamma_mask = score_poses(np.eye(3)[None], np.zeros((1, 3)), stage1, points, params)
+
+    def log_p(descriptor, index):
+        logits = keys.astype(np.float64) @ descriptor
+        return logits[index] - np.log(np.exp(logits).sum())
+
+    expected = (log_p(keys[0], 0) + log_p(keys[1], 2)) / 2 / np.log(3) + 1
+    np.testing.assert_allclose(gamma_desc, [expected], rtol=1e-5)
+    np.testing.assert_allclose(gamma_mask, [0.75])
+
+    # pixel (2, 3) below the mask threshold: uniform there (a zero term) unless asked for
+    mask[2, 3] = 0.4
+    stage1 = Stage1Output(mask=mask, descriptors=descriptors, frames=stage1.frames, K=K)
+    gamma_desc, gamma_mask = score_poses(np.eye(3)[None], np.zeros((1, 3)), stage1, points, params)
+    np.testing.assert_allclose(gamma_desc, [(log_p(keys[0], 0) / np.log(3) + 1) / 2], rtol=1e-5)
+    np.testing.assert_allclose(gamma_mask, [0.7], rtol=1e-6)
+    params = InferenceParams(zbuffer_splat_radius=0, zbuffer_tolerance_px=0.0, score_descriptors_outside_mask=True)
+    gamma_desc, _ = score_poses(np.eye(3)[None], np.zeros((1, 3)), stage1, points, params)
+    np.testing.assert_allclose(gamma_desc, [expected], rtol=1e-5)
+
+
+def test_params_reject_bad_values():
+    with pytest.raises(ValueError, match="tau_corr"):
+        InferenceParams(tau_corr=0.0)
+    with pytest.raises(ValueError, match="pnp_method"):
+        InferenceParams(pnp_method="dlt")
+    with pytest.raises(ValueError, match="descriptors"):
+        Stage1Output(mask=np.zeros((4, 4)), descriptors=np.zeros((4, 5, 12)), frames=np.zeros((4, 4, 3, 3)),
+                     K=np.eye(3))
+
+
+def test_single_pose_baseline_finds_the_pose_in_one_pnp(asymmetric_crop):
+    from methods.corr2distrib.inference import infer_single
+
+    points, stage1 = asymmetric_crop
+    result = infer_single(stage1, points, InferenceParams())
+    assert len(result) == 1 and result.counts["pnp_poses"] == 1
+    assert result.counts["correspondences"] == result.counts["mask_pixels"]  # one point per pixel (argmax)
+    assert rotation_error_deg(result.R, R_GT)[0] < 2.0
+    assert np.linalg.norm(result.t[0] - T_GT) < 2.0
+
+
+def test_matches_per_pixel_are_limited_uniformly():
+    from methods.corr2distrib.inference import limit_matches_per_row
+
+    row = np.repeat([0, 1, 2], [3, 10000, 10])
+    point = np.concatenate([np.arange(3), np.arange(10000), np.arange(10)])
+    kept_row, kept_point = limit_matches_per_row(row, point, 100, seed=0)
+    counts = np.bincount(kept_row)
+    assert counts[0] == 3 and counts[2] == 10 and 70 < counts[1] < 130  # ~Binomial(10000, 0.01)
+    assert np.all(np.diff(kept_row) >= 0)
+    ring = kept_point[kept_row == 1]
+    assert ring.min() < 1000 and ring.max() > 9000  # spread over the row's matches, not its first (or best) ones
+    again = limit_matches_per_row(row, point, 100, seed=0)
+    np.testing.assert_array_equal(again[1], kept_point)
+    same = limit_matches_per_row(row, point, 10000, seed=0)
+    np.testing.assert_array_equal(same[1], point)
