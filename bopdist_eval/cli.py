@@ -96,11 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     from bopdist_eval.cli_annotate import add_annotate_parser
     from bopdist_eval.cli_symmetries import add_symmetries_parser
 
+    from bopdist_eval.cli_tables import add_tables_parser
     from bopdist_eval.cli_train import add_train_parser
 
     add_symmetries_parser(commands)
     add_annotate_parser(commands)
     add_train_parser(commands)
+    add_tables_parser(commands)
 
     evaluate = commands.add_parser(
         "eval", help="run a registered method over a dataset's targets and score it (both protocols)",
@@ -296,6 +298,10 @@ def run(argv=None) -> int:
         return run_annotate(args)
     if args.command == "sweep":
         return _run_sweep(args)
+    if args.command == "tables":
+        from bopdist_eval.cli_tables import run_tables
+
+        return run_tables(args)
     if args.command == "train":
         from bopdist_eval.cli_train import run_train
 

@@ -1,0 +1,129 @@
+"""``bopdist tables``: every table and figure of a set of runs, in one call.
+
+    OUT/tables/{distribution,best_pose,ablation,per_object,per_visibility}.{csv,md,tex}
+    OUT/tables/tables.tex        standalone LaTeX document that \\input's the fragments
+    OUT/tables/instances/*.csv   per-instance P/R of each run (re-scored; the bootstrap's input)
+    OUT/figures/pr_curves.png, ablation.png, so3_<scene>_<im>_<gt_id>.png
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bopdist_eval.io import atomic_write_text
+from bopdist_eval.report import figures
+from bopdist_eval.report.formats import latex_document, write_table
+from bopdist_eval.report.runs import InstanceScorer, Run, Sweep
+from bopdist_eval.report.tables import (ablation_table, best_pose_table, bootstrap_intervals, distribution_table,
+                                        per_object_table, per_visibility_table)
+
+
+@dataclass(frozen=True)
+class ReportParams:
+    """bootstrap: resamples of the target instances for the confidence intervals (0: none);
+    level: their coverage (percentile interval); seed: the resampling seed; reported: add the
+    published rows (SPEC §9); so3_instances: instances drawn as SO(3) plots; so3_axis: the model
+    axis whose direction they show (see :mod:`bopdist_eval.report.so3`)."""
+
+    bootstrap: int = 1000
+    level: float = 0.95
+    seed: int = 0
+    reported: bool = False
+    so3_instances: int = 3
+    so3_axis: str = "x"
+
+
+@dataclass
+class ReportSummary:
+    written: list[Path] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def _probabilities(scores: np.ndarray) -> np.ndarray:
+    """Hypothesis probabilities for the plots: the scores clipped at 0, normalised (uniform if all 0)."""
+    clipped = np.clip(scores, 0.0, None)
+    return clipped / clipped.sum() if clipped.sum() > 0 else np.full(len(scores), 1.0 / max(1, len(scores)))
+
+
+def write_report(runs: list[Run], out: str | Path, sweep: Sweep | None = None,
+                 params: ReportParams = ReportParams()) -> ReportSummary:
+    """Write the tables and figures of the module docstring for ``runs`` (and a sweep)."""
+    out = Path(out)
+    tables_dir, figures_dir = out / "tables", out / "figures"
+    summary = ReportSummary()
+    scorer = InstanceScorer(cache_dir=tables_dir / "instances" / "cache")
+
+    types, instance_tables, intervals = {}, {}, {}
+    for run in runs:
+        if not run.is_run_folder:
+            summary.notes.append(f"{run.name}: no predictions.csv/config.json (score JSON): no type, bootstrap "
+                                 "intervals, visibility bins or SO(3) plots")
+            continue
+        types[run.name] = scorer.prediction_type(run)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            table = scorer.instance_table(run)
+        summary.notes += [str(w.message) for w in caught]
+        instance_tables[run.name] = table
+        summary.written.append(atomic_write_text(tables_dir / "instances" / f"{_file_name(run.name)}.csv",
+                                                 table.to_csv(index=False)))
+        if params.bootstrap > 0:
+            intervals[run.name] = bootstrap_intervals(table, params.bootstrap, params.seed, params.level)
+
+    tables = [distribution_table(runs, types, params.reported, intervals),
+              best_pose_table(runs, types, params.reported),
+              ablation_table(sweep, params.reported),
+              per_object_table(runs),
+              per_visibility_table(instance_tables)]
+    for table in tables:
+        summary.written += write_table(table, tables_dir)
+    summary.written.append(atomic_write_text(tables_dir / "tables.tex",
+                                             latex_document([f"{t.name}.tex" for t in tables])))
+
+    summary.written.append(figures.pr_curves_figure(runs, figures_dir / "pr_curves.png"))
+    ablation = figures.ablation_figure(tables[2], figures_dir / "ablation.png")
+    if ablation is None:
+        summary.notes.append("no ablation rows (give --sweep DIR or --reported): no ablation.png")
+    else:
+        summary.written.append(ablation)
+    summary.written += _so3_figures(runs, scorer, instance_tables, figures_dir, params.so3_instances,
+                                    params.so3_axis)
+    return summary
+
+
+def _file_name(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+
+
+def _so3_figures(runs, scorer: InstanceScorer, instance_tables: dict, figures_dir: Path, count: int,
+                 axis: str = "x") -> list[Path]:
+    """SO(3) plots of the most ambiguous instances of the first run folder, with every run on the
+    same dataset side by side."""
+    folders = [r for r in runs if r.name in instance_tables]
+    if not folders or count <= 0:
+        return []
+    first = folders[0]
+    dataset = scorer.dataset(first)
+    gt_source = scorer.gt_source(first)
+    same = [r for r in folders if scorer.dataset(r) is dataset]
+    written = []
+    for item in figures.pick_instances(instance_tables[first.name], count).itertuples():
+        scene_id, im_id, gt_id = int(item.scene_id), int(item.im_id), int(item.gt_id)
+        instance = dataset.scene_gt(scene_id)[im_id][gt_id]
+        gt_set = gt_source.poses(instance)
+        panels = []
+        for run in same:
+            results = scorer.results(run)
+            mask = (results.scene_id == scene_id) & (results.im_id == im_id) & (results.obj_id == instance.obj_id)
+            if results.has_inst_id:
+                mask &= results.inst_id == gt_id
+            panels.append((run.name, results.R[mask], _probabilities(results.score[mask])))
+        title = (f"{dataset.name} scene {scene_id}, image {im_id}, instance {gt_id} (obj {instance.obj_id}, "
+                 f"visib. {instance.visib_fract:.2f}, GT: {gt_source.name})")
+        written.append(figures.so3_instance_figure(
+            figures_dir / f"so3_{scene_id:06d}_{im_id:06d}_{gt_id}.png", gt_set.R, panels, title, axis))
+    return written

@@ -1,0 +1,276 @@
+"""The tables of the Corr2Distrib paper, as data: distribution P/R with rank (SPEC §6, Table I), best
+pose MSPD/MSSD/AVG with type and box source (SPEC §4, Table II), ablation P/R per parameter value
+(Table III), and per-object / per-visibility breakdowns. Each builder returns a :class:`Table`;
+:mod:`bopdist_eval.report.formats` writes it as CSV, Markdown or LaTeX.
+
+The rank is the project's: :func:`bopdist_eval.evaluate.runner.leaderboard` over
+:class:`DistributionScore` objects (rule ``mean4``, SPEC §6), so published rows rank by the same rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from bopdist_eval.evaluate.distribution import DistributionParams, DistributionScore, InstanceScore
+from bopdist_eval.evaluate.runner import leaderboard
+from bopdist_eval.report.reported import (REPORTED_ABLATION, REPORTED_BEST_POSE, REPORTED_DATASET,
+                                          REPORTED_DISTRIBUTION)
+from bopdist_eval.report.runs import INSTANCE_METRICS, Run, Sweep
+
+DISTRIBUTION_METRICS = INSTANCE_METRICS  # P_MPD, R_MPD, P_MSD, R_MSD
+#: visib_fract bin edges of the per-visibility breakdown; the last bin is closed ([0.9, 1]).
+VISIBILITY_EDGES = (0.0, 0.1, 0.3, 0.5, 0.7, 0.9, 1.0)
+
+
+@dataclass
+class Table:
+    """A table to write. frame: every column (the CSV); columns: the ones shown in Markdown/LaTeX.
+
+    best: value column -> "max" or "min": the best value of each group is bold; groups: columns
+    whose equal values form a block for bold and shading (empty: the whole table); shade: red cell
+    shading by rank within each block (darker = better); rule_between: a column whose change of
+    value starts a new block of rows (a \\midrule in LaTeX); intervals: column -> (low, high)
+    columns of its confidence interval.
+    """
+
+    name: str
+    caption: str
+    frame: pd.DataFrame
+    columns: list[str]
+    best: dict[str, str] = field(default_factory=dict)
+    groups: list[str] = field(default_factory=list)
+    shade: bool = False
+    rule_between: str | None = None
+    intervals: dict[str, tuple[str, str]] = field(default_factory=dict)
+    decimals: int = 3
+
+
+def _pooled_score(name: str, values: dict[str, float]) -> DistributionScore:
+    """A DistributionScore whose pooled P and R are ``values`` (one instance with flat curves)."""
+    params = DistributionParams()
+    curves = {metric: (np.full(len(params.mpd_thresholds if metric == "mpd" else params.msd_thresholds),
+                               values[f"P_{metric.upper()}"]),
+                       np.full(len(params.mpd_thresholds if metric == "mpd" else params.msd_thresholds),
+                               values[f"R_{metric.upper()}"]))
+              for metric in ("mpd", "msd")}
+    return DistributionScore(name=name, gt="", params=params, instances=[InstanceScore(0, 0, 0, 0, 0, 0, curves)])
+
+
+def rank_score(values: dict[str, float]) -> float:
+    """The value methods are ranked by (DistributionScore.rank_score, SPEC §6) for pooled P/R ``values``."""
+    return _pooled_score("", values).rank_score
+
+
+def rank(rows: list[dict]) -> tuple[list[float], list[int]]:
+    """(rank_score, 1-based rank) per row of P_MPD, R_MPD, P_MSD, R_MSD, by the project's leaderboard."""
+    if not rows:
+        return [], []
+    board = leaderboard([_pooled_score(str(i), row) for i, row in enumerate(rows)]).set_index("method")
+    return ([float(board.loc[str(i), "rank_score"]) for i in range(len(rows))],
+            [int(board.loc[str(i), "rank"]) for i in range(len(rows))])
+
+
+def bootstrap_intervals(instances: pd.DataFrame, replicates: int = 1000, seed: int = 0, level: float = 0.95,
+                        chunk: int = 200) -> dict[str, tuple[float, float]]:
+    """Percentile confidence intervals of the pooled P_MPD, R_MPD, P_MSD, R_MSD and rank_score,
+    resampling target instances with replacement.
+
+    instances: (n rows) with the four per-instance columns. Deterministic for a seed. Returns
+    {column: (low, high)}; NaN intervals when there is no instance.
+    """
+    columns = list(DISTRIBUTION_METRICS)
+    values = instances[columns].to_numpy(dtype=float)  # (n, 4)
+    n = len(values)
+    if n == 0 or replicates <= 0:
+        return {c: (float("nan"), float("nan")) for c in [*columns, "rank_score"]}
+    rng = np.random.default_rng(seed)
+    means = np.empty((replicates, len(columns)))
+    for start in range(0, replicates, chunk):  # (chunk, n) indices at a time bounds the memory
+        count = min(chunk, replicates - start)
+        picks = rng.integers(0, n, size=(count, n))
+        means[start:start + count] = values[picks].mean(axis=1)
+    ranks = np.array([rank_score(dict(zip(columns, row))) for row in means])
+    tail = 100 * (1 - level) / 2
+    out = {}
+    for name, samples in [*zip(columns, means.T), ("rank_score", ranks)]:
+        low, high = np.percentile(samples, [tail, 100 - tail])
+        out[name] = (float(low), float(high))
+    return out
+
+
+def _interval_columns(frame: pd.DataFrame, intervals: dict[str, dict], columns) -> dict[str, tuple[str, str]]:
+    """Add <col>_ci_low / <col>_ci_high per column from {method: {col: (low, high)}}; the mapping."""
+    if not intervals:
+        return {}
+    mapping = {}
+    for column in columns:
+        low, high = f"{column}_ci_low", f"{column}_ci_high"
+        frame[low] = [intervals.get(m, {}).get(column, (np.nan, np.nan))[0] for m in frame["method"]]
+        frame[high] = [intervals.get(m, {}).get(column, (np.nan, np.nan))[1] for m in frame["method"]]
+        mapping[column] = (low, high)
+    return mapping
+
+
+def distribution_table(runs: list[Run], types: dict[str, str] | None = None, reported: bool = False,
+                       intervals: dict[str, dict] | None = None) -> Table:
+    """Table I: P_MPD, R_MPD, P_MSD, R_MSD and rank (mean4), best rank first.
+
+    types: method -> "distrib"/"single"; intervals: method -> bootstrap_intervals(...).
+    """
+    types = types or {}
+    rows = []
+    if reported:
+        rows += [{"method": r["method"], "source": "reported", "type": "distrib", "dataset": REPORTED_DATASET,
+                  "gt": "bop-distrib", "instances": np.nan, **{m: r[m] for m in DISTRIBUTION_METRICS},
+                  "paper_rank": r["paper_rank"]} for r in REPORTED_DISTRIBUTION]
+    for run in runs:
+        if run.distrib is None:
+            continue
+        values = {f"{k}_{m.upper()}": float(run.distrib[m][k]) for m in ("mpd", "msd") for k in ("P", "R")}
+        rows.append({"method": run.name, "source": "measured", "type": types.get(run.name, "-"),
+                     "dataset": run.dataset_name, "gt": run.gt, "instances": run.distrib.get("instances", np.nan),
+                     **{m: values[m] for m in DISTRIBUTION_METRICS}, "paper_rank": np.nan})
+    scores, ranks = rank(rows)
+    frame = pd.DataFrame(rows, columns=["method", "source", "type", "dataset", "gt", "instances",
+                                        *DISTRIBUTION_METRICS, "paper_rank"])
+    frame["instances"] = frame["instances"].astype("Int64")
+    frame["paper_rank"] = frame["paper_rank"].astype("Int64")
+    frame["rank_score"] = scores
+    frame.insert(0, "rank", ranks)
+    frame = frame.sort_values("rank", kind="stable").reset_index(drop=True)
+    mapping = _interval_columns(frame, intervals or {}, [*DISTRIBUTION_METRICS, "rank_score"])
+    return Table("distribution", "Distribution precision and recall (SPEC §6; rank: mean of the four, best first)",
+                 frame, ["rank", "method", "source", "type", "dataset", "gt", "instances", *DISTRIBUTION_METRICS,
+                         "rank_score"],
+                 best={m: "max" for m in [*DISTRIBUTION_METRICS, "rank_score"]}, intervals=mapping,
+                 rule_between=None)
+
+
+def best_pose_table(runs: list[Run], types: dict[str, str] | None = None, reported: bool = False) -> Table:
+    """Table II: best pose of each method, BOP'19 AR under MSPD and MSSD (SPEC §4) and their mean
+    (AVG), with the prediction type and the box source; published rows first, then the runs."""
+    types = types or {}
+    rows = []
+    if reported:
+        rows += [{**r, "source": "reported", "dataset": REPORTED_DATASET, "gt": "bop-distrib"}
+                 for r in REPORTED_BEST_POSE]
+    for run in runs:
+        if run.single is None:
+            continue
+        mspd, mssd = float(run.single["mspd"]["AR"]), float(run.single["mssd"]["AR"])
+        rows.append({"method": run.name, "type": types.get(run.name, "-"), "boxes": run.box_source,
+                     "MSPD": mspd, "MSSD": mssd, "AVG": (mspd + mssd) / 2, "source": "measured",
+                     "dataset": run.dataset_name, "gt": run.gt})
+    frame = pd.DataFrame(rows, columns=["method", "type", "boxes", "source", "dataset", "gt", "MSPD", "MSSD", "AVG"])
+    return Table("best_pose", "Best pose of each distribution: BOP'19 AR (SPEC §4) and their mean", frame,
+                 list(frame.columns), best={m: "max" for m in ("MSPD", "MSSD", "AVG")}, rule_between="source")
+
+
+def _on_axis(config: dict, parameter: str, defaults: dict) -> bool:
+    """Whether a configuration varies ``parameter`` alone (every other one at its default)."""
+    return all(np.isclose(float(config[key]), float(value)) for key, value in defaults.items()
+               if key != parameter and key in config)
+
+
+def ablation_table(sweep: Sweep | None = None, reported: bool = False) -> Table:
+    """Table III: P/R per parameter value, one parameter varied at a time around the defaults.
+
+    Blocks: (source, parameter); cells are shaded by rank within their block. The default
+    configuration appears in every block, as in the paper; other configurations of a full grid
+    (more than one parameter off its default) are left out.
+    """
+    rows = []
+    if reported:
+        for parameter, value, *numbers in REPORTED_ABLATION:
+            rows.append({"source": "reported", "parameter": parameter, "value": value,
+                         **dict(zip(DISTRIBUTION_METRICS, numbers)), "name": "",
+                         "is_default": bool(np.isclose(value, _paper_default(parameter)))})
+    if sweep is not None:
+        for parameter in sweep.values:
+            block = [c for c in sweep.configurations if parameter in c and _on_axis(c, parameter, sweep.defaults)]
+            for config in sorted(block, key=lambda c: float(c[parameter])):
+                rows.append({"source": f"measured ({sweep.method})", "parameter": parameter,
+                             "value": config[parameter], **{m: float(config[m]) for m in DISTRIBUTION_METRICS},
+                             "name": config.get("name", ""),
+                             "is_default": bool(np.isclose(float(config[parameter]),
+                                                           float(sweep.defaults.get(parameter, np.nan))))})
+    frame = pd.DataFrame(rows, columns=["source", "parameter", "value", *DISTRIBUTION_METRICS, "name", "is_default"])
+    frame["rank_score"] = [rank_score(r) for r in frame[list(DISTRIBUTION_METRICS)].to_dict("records")]
+    return Table("ablation", "Ablation: precision and recall per parameter value (others at their defaults)",
+                 frame, ["source", "parameter", "value", *DISTRIBUTION_METRICS],
+                 best={m: "max" for m in DISTRIBUTION_METRICS}, groups=["source", "parameter"], shade=True,
+                 rule_between="parameter")
+
+
+def _paper_default(parameter: str) -> float:
+    from bopdist_eval.evaluate.sweep import DEFAULTS
+
+    return float(DEFAULTS[parameter])
+
+
+def per_object_table(runs: list[Run]) -> Table:
+    """Per object: the distribution means (distrib.json per_object) and the best-pose AR per metric
+    (single.json obj_recalls); best method per object in bold."""
+    rows = []
+    for run in runs:
+        per_object: dict[int, dict] = {}
+        if run.distrib is not None:
+            for obj_id, entry in (run.distrib.get("per_object") or {}).items():
+                per_object.setdefault(int(obj_id), {}).update(
+                    {"instances": entry.get("instances"), **{m: entry[m] for m in DISTRIBUTION_METRICS}})
+        if run.single is not None:
+            for metric in ("mspd", "mssd"):
+                for obj_id, value in (run.single[metric].get("obj_recalls") or {}).items():
+                    per_object.setdefault(int(obj_id), {})[f"AR_{metric.upper()}"] = float(value)
+        rows += [{"obj_id": obj_id, "method": run.name, **values} for obj_id, values in per_object.items()]
+    columns = ["obj_id", "method", "instances", *DISTRIBUTION_METRICS, "AR_MSPD", "AR_MSSD"]
+    frame = pd.DataFrame(rows, columns=columns)
+    order = {run.name: i for i, run in enumerate(runs)}
+    frame = frame.assign(_order=frame["method"].map(order)).sort_values(["obj_id", "_order"], kind="stable")
+    frame = frame.drop(columns="_order").reset_index(drop=True)
+    return Table("per_object", "Per object: distribution precision/recall and best-pose AR", frame, columns,
+                 best={m: "max" for m in [*DISTRIBUTION_METRICS, "AR_MSPD", "AR_MSSD"]}, groups=["obj_id"],
+                 rule_between="obj_id")
+
+
+def visibility_labels(edges=VISIBILITY_EDGES) -> list[str]:
+    """The bin labels: "[a, b)" for each pair of edges, the last one closed "[a, b]"."""
+    return [f"[{a:g}, {b:g})" for a, b in zip(edges[:-2], edges[1:-1])] + [f"[{edges[-2]:g}, {edges[-1]:g}]"]
+
+
+def visibility_bins(visib_fract: np.ndarray, edges=VISIBILITY_EDGES) -> list[str]:
+    """Bin label per instance (visib_fract (n,)); values outside the edges go to the end bins."""
+    visib = np.clip(np.asarray(visib_fract, dtype=float), edges[0], edges[-1])
+    index = np.clip(np.searchsorted(edges, visib, side="right") - 1, 0, len(edges) - 2)
+    labels = visibility_labels(edges)
+    return [labels[i] for i in index]
+
+
+def per_visibility_table(instance_tables: dict[str, pd.DataFrame], edges=VISIBILITY_EDGES) -> Table:
+    """Per visib_fract bin and method: instances and mean P/R (and rank_score) over the bin's instances.
+
+    instance_tables: method -> per-instance table (InstanceScorer.instance_table)."""
+    all_labels = visibility_labels(edges)
+    rows = []
+    for method, table in instance_tables.items():
+        if table.empty:
+            continue
+        bins = pd.Series(visibility_bins(table["visib_fract"].to_numpy(), edges), index=table.index)
+        for label in all_labels:
+            members = table[bins == label]
+            if len(members) == 0:
+                continue
+            values = {m: float(members[m].mean()) for m in DISTRIBUTION_METRICS}
+            rows.append({"visib_fract": label, "method": method, "instances": len(members), **values,
+                         "rank_score": rank_score(values)})
+    frame = pd.DataFrame(rows, columns=["visib_fract", "method", "instances", *DISTRIBUTION_METRICS, "rank_score"])
+    if len(frame):
+        position = {label: i for i, label in enumerate(all_labels)}
+        frame = frame.assign(_bin=frame["visib_fract"].map(position)).sort_values("_bin", kind="stable")
+        frame = frame.drop(columns="_bin").reset_index(drop=True)
+    return Table("per_visibility", "Per visibility bin (visib_fract of the target instance)", frame,
+                 list(frame.columns), best={m: "max" for m in [*DISTRIBUTION_METRICS, "rank_score"]},
+                 groups=["visib_fract"], rule_between="visib_fract")
