@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench score data data-test eval train eval-tless clean
+.PHONY: install system-packages test test-slow bench score data data-test eval ablation train eval-tless clean
 
 install: system-packages $(VENV)/.installed
 
@@ -72,6 +72,15 @@ data-test: install
 METHOD ?= corr2distrib
 eval: data-test
 	$(VENV)/bin/bopdist eval --method $(METHOD) --dataset synth --bop-path $(DATA_ROOT)
+
+# The paper's one-at-a-time ablation of Corr2Distrib on the synthetic test split, then the tables
+# and figures (results/tables, results/figures) with the published rows.
+ablation: data-test
+	$(VENV)/bin/bopdist sweep --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --grid paper \
+		--out results/ablation
+	$(VENV)/bin/bopdist tables results/ablation/k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9 \
+		--label results/ablation/k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9=corr2distrib \
+		--sweep results/ablation --reported --out results
 
 # Reproduce the bundled Corr2Distrib weights: the `cpu` preset on the synthetic training split
 # (about an hour on 2 cores; resumable: rerun to continue).
