@@ -37,6 +37,7 @@ import pandas as pd  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bopdist_eval.cli_common import method_parameters  # noqa: E402
 from bopdist_eval.data.datasets import BopDataset  # noqa: E402
 from bopdist_eval.data.results import read_results  # noqa: E402
 from bopdist_eval.evaluate.distribution import score_distribution  # noqa: E402
@@ -67,13 +68,7 @@ def main() -> int:
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
 
-    params = {}
-    for item in args.param:
-        key, _, value = item.partition("=")
-        try:
-            params[key] = json.loads(value)
-        except json.JSONDecodeError:
-            params[key] = value
+    params = method_parameters(args.param)
     dataset = BopDataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
     harness = EvalParams(distrib_root=args.distrib_root)
     runs = {}

@@ -226,22 +226,12 @@ def _run_synth(args) -> int:
 
 
 def _method_parameters(args) -> dict:
-    import json
+    from bopdist_eval.cli_common import method_parameters
 
-    params = {}
-    if args.config is not None:
-        from bopdist_eval.io import read_json
-
-        params.update(read_json(args.config))
-    for item in args.param:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise CommandError(f"--param {item}: expected KEY=VALUE")
-        try:
-            params[key] = json.loads(value)
-        except json.JSONDecodeError:
-            params[key] = value
-    return params
+    try:
+        return method_parameters(args.param, args.config)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
 
 
 def _run_eval(args) -> int:

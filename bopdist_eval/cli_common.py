@@ -25,3 +25,24 @@ def open_dataset(bop_path, name: str, split: str = "test", model_type: str | Non
     for warning in caught:
         print(f"bopdist: warning: {warning.message}", file=sys.stderr)
     return dataset
+
+
+def method_parameters(items: list[str], config_path=None) -> dict:
+    """``--param KEY=VALUE`` options (VALUE read as JSON, else kept as text) over a ``--config``
+    JSON file's parameters. Raises ValueError naming a malformed option."""
+    import json
+
+    params = {}
+    if config_path is not None:
+        from bopdist_eval.io import read_json
+
+        params.update(read_json(config_path))
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--param {item}: expected KEY=VALUE")
+        try:
+            params[key] = json.loads(value)
+        except json.JSONDecodeError:
+            params[key] = value
+    return params

@@ -323,7 +323,8 @@ def _parse_float(text: str, column: str) -> float:
     return value
 
 
-def _is_float(text: str) -> bool:
+def is_number(text: str) -> bool:
+    """Whether float(text) parses."""
     try:
         float(text)
     except ValueError:
@@ -342,7 +343,7 @@ def _parse_vector(text: str, column: str, size: int) -> list[float]:
         # Slow path, only on error: find which token failed, for the message.
         position, token = next(
             (position, token) for position, token in enumerate(tokens, start=1)
-            if not _is_float(token)
+            if not is_number(token)
         )
         raise _RowProblem(
             f"{column} value {position} of {size} is not a number: {token!r}"

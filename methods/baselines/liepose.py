@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bopdist_eval.data.results import is_number
 from bopdist_eval.evaluate.harness import CropRequest, PosePrediction
 from bopdist_eval.io import DataFileError
 from methods import register
@@ -68,19 +69,11 @@ def _csv_numbers(path: Path, line: int, column: str, text: str, size: int, hint:
     try:
         values = [float(token) for token in tokens]
     except ValueError:
-        bad = next(token for token in tokens if not _is_float(token))
+        bad = next(token for token in tokens if not is_number(token))
         raise DataFileError(f"{path}: line {line}: {column} has a value that is not a number: {bad!r}") from None
     if not all(math.isfinite(v) for v in values):
         raise DataFileError(f"{path}: line {line}: {column} has a non-finite value")
     return values
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def read_samples_csv(path: Path) -> dict[str, np.ndarray]:

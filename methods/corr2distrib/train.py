@@ -346,22 +346,12 @@ def write_loss_csv(history: list[list[float]], path: Path) -> None:
 
 def run_cli(args) -> int:
     """``bopdist train corr2distrib``: train (or resume), then optionally install model.pt."""
-    import json
     import shutil
 
-    from bopdist_eval.cli_common import open_dataset
+    from bopdist_eval.cli_common import method_parameters, open_dataset
 
-    overrides = {}
-    for item in args.param:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise DataFileError(f"--param {item}: expected KEY=VALUE")
-        try:
-            overrides[key] = json.loads(value)
-        except json.JSONDecodeError:
-            overrides[key] = value
     try:
-        config = preset_config(args.preset, **overrides)
+        config = preset_config(args.preset, **method_parameters(args.param))
     except ValueError as error:
         raise DataFileError(f"bopdist train corr2distrib: {error}") from None
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
