@@ -249,6 +249,22 @@ def _run_eval(args) -> int:
     print(f"  P_MPD {summary.distrib['mpd']['P']:.4f}  R_MPD {summary.distrib['mpd']['R']:.4f}  "
           f"P_MSD {summary.distrib['msd']['P']:.4f}  R_MSD {summary.distrib['msd']['R']:.4f}  "
           f"best pose: AR_MSPD {summary.single['mspd']['AR']:.4f}  AR_MSSD {summary.single['mssd']['AR']:.4f}")
+    per_object = summary.distrib.get("per_object", {})
+    if per_object:
+        print(f"  {'obj':>5} {'inst':>5} {'P_MPD':>7} {'R_MPD':>7} {'P_MSD':>7} {'R_MSD':>7} {'MSPD':>7} {'MSSD':>7}"
+              "   (MSPD/MSSD: best pose's mean recall)")
+        mspd = summary.single["mspd"].get("obj_recalls", {})
+        mssd = summary.single["mssd"].get("obj_recalls", {})
+        for obj, row in sorted(per_object.items(), key=lambda item: int(item[0])):
+            print(f"  {obj:>5} {row['instances']:>5} {row['P_MPD']:7.4f} {row['R_MPD']:7.4f} {row['P_MSD']:7.4f} "
+                  f"{row['R_MSD']:7.4f} {mspd.get(obj, float('nan')):7.4f} {mssd.get(obj, float('nan')):7.4f}")
+    timing_path = summary.out_dir / "timing.json"
+    if timing_path.exists():
+        from bopdist_eval.io import read_json
+
+        timing = read_json(timing_path)
+        stages = "  ".join(f"{k} {v * 1000:.0f}" for k, v in timing["stages_per_crop"].items())
+        print(f"  {timing['seconds_per_crop']:.3f} s per crop over {timing['crops']} crops; ms per crop: {stages}")
     print(f"wrote {summary.out_dir}/predictions.csv, distrib.json, single.json, config.json, timing.json")
     return 0
 
