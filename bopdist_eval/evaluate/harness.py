@@ -131,6 +131,18 @@ def default_gt_source(dataset: BopDataset, distrib_root: str | None = None):
     return GlobalSymmetryGT(dataset)
 
 
+def _check_prediction(prediction: PosePrediction, weights: np.ndarray, where: str) -> None:
+    """A method's output must be n finite poses with n scores and n weights."""
+    n = len(prediction.R)
+    arrays = {"R": (np.asarray(prediction.R), (n, 3, 3)), "t": (np.asarray(prediction.t), (n, 3)),
+              "scores": (np.asarray(prediction.scores), (n,)), "weights": (np.asarray(weights), (n,))}
+    for name, (array, shape) in arrays.items():
+        if array.shape != shape:
+            raise DataFileError(f"{where}: {name} has shape {array.shape}, expected {shape}")
+        if not np.all(np.isfinite(array)):
+            raise DataFileError(f"{where}: {name} has non-finite values")
+
+
 def _predict_image(method: PoseDistributionMethod, dataset: BopDataset, image, boxes) -> dict:
     rgb = dataset.load_image(dataset.rgb_path(image.scene_id, image.im_id))
     if rgb.ndim == 2:
@@ -150,6 +162,8 @@ def _predict_image(method: PoseDistributionMethod, dataset: BopDataset, image, b
             stages[stage] = stages.get(stage, 0.0) + float(value)
         n = len(prediction.R)
         weights = prediction.weights if prediction.weights is not None else np.ones(n)
+        _check_prediction(prediction, weights, f"{method.name}: scene {image.scene_id}, image {image.im_id}, "
+                                               f"instance {gt.gt_id}")
         for k in range(n):
             rows.append({"obj_id": gt.obj_id, "inst_id": gt.gt_id, "score": float(prediction.scores[k]),
                          "weight": float(weights[k]), "R": np.asarray(prediction.R[k], float).ravel().tolist(),

@@ -679,5 +679,7 @@ def infer_single(stage1: Stage1Output, points: PointSet, params: InferenceParams
     clock = time.perf_counter()
     gamma_desc, gamma_mask = score_poses(R, t, stage1, points, params, matches)
     timing["scoring"] = time.perf_counter() - clock
+    seen = np.isfinite(gamma_desc + gamma_mask)  # a pose that shows no model point inside the crop is none
+    R, t, gamma_desc, gamma_mask = R[seen], t[seen], gamma_desc[seen], gamma_mask[seen]
     return InferenceResult(R=R, t=t, scores=gamma_desc + gamma_mask, gamma_desc=gamma_desc, gamma_mask=gamma_mask,
                            timing=timing, counts=counts)

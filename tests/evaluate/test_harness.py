@@ -86,3 +86,17 @@ def test_cli_eval_with_parameters(synth_root, tmp_path, capsys):
     assert "P_MPD" in capsys.readouterr().out
     assert main(["eval", "--method", "nope", "--dataset", "synth", "--bop-path", str(synth_root), "--quiet"]) == 2
     assert "unknown method 'nope'" in capsys.readouterr().err
+
+
+def test_a_method_returning_non_finite_poses_is_named(synth_root, tmp_path):
+    class Broken:
+        name = "broken"
+
+        def config(self):
+            return {}
+
+        def predict(self, request):
+            return PosePrediction(R=np.eye(3)[None], t=np.array([[0.0, 0.0, 500.0]]), scores=np.array([np.nan]))
+
+    with pytest.raises(DataFileError, match=r"broken: scene \d+, image \d+, instance \d+: scores has non-finite"):
+        run_evaluation(Broken(), BopDataset(synth_root, "synth", "test"), tmp_path / "run", progress=False)
