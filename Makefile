@@ -10,14 +10,23 @@ RESULTS ?= ../shared/data/results/tless
 
 install: system-packages $(VENV)/.installed
 
-# System packages the toolkit needs: Python's venv, and EGL + Mesa (llvmpipe) for headless rendering
-# (bopdist_eval/render, `bopdist gt-info`). apt-get runs only when something is missing.
+# System packages the toolkit needs: Python's venv, EGL + Mesa (llvmpipe) for headless rendering
+# (bopdist_eval/render, `bopdist gt-info`) and pdflatex (LaTeX tables). apt-get runs only when something is missing.
 GL_PACKAGES := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
+# pdflatex with booktabs, xcolor and colortbl: `bopdist tables` writes LaTeX that the tests compile.
+LATEX_PACKAGES := texlive-latex-base texlive-latex-recommended texlive-latex-extra
 system-packages:
 	@if ! $(PYTHON) -c "import venv, ensurepip" >/dev/null 2>&1; then \
 		if command -v apt-get >/dev/null 2>&1; then \
 			apt-get update -qq && apt-get install -y -qq python3-venv; \
 		else echo "install Python's venv module (python3-venv)"; exit 1; fi; \
+	fi
+	@if ! command -v pdflatex >/dev/null 2>&1; then \
+		if command -v apt-get >/dev/null 2>&1; then \
+			echo "installing $(LATEX_PACKAGES) (pdflatex, for the LaTeX tables' test)"; \
+			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+				$(LATEX_PACKAGES); \
+		else echo "no pdflatex and no apt-get: the LaTeX tables' compile test will be skipped"; fi; \
 	fi
 	@if ! command -v dpkg >/dev/null 2>&1; then \
 		echo "no dpkg: not checking for $(GL_PACKAGES) (rendering needs libEGL and Mesa)"; \
