@@ -322,7 +322,7 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
         if step % config.checkpoint_every == 0 or step == end:
             save_all()
     bar.close()
-    if step == 0 or (history and step % config.checkpoint_every and step != end):
+    if step == 0:  # the loop saves at its last step; a run with no step yet writes its files here
         save_all()
     query.eval()
     keys.eval()
