@@ -109,8 +109,9 @@ eval-tless: install
 	$(VENV)/bin/bopdist symmetries --dataset tless --bop-path $(BOP_PATH) --out results/tless-candidates --quiet
 	$(VENV)/bin/bopdist annotate --dataset tless --bop-path $(BOP_PATH) --candidates results/tless-candidates \
 		--out results/tless-distrib
+	$(VENV)/bin/bopdist gt-info --dataset tless --split test --bop-path $(BOP_PATH) --out results/tless-gtinfo --quiet
 	$(VENV)/bin/python bench/bench_corr2distrib.py --dataset tless --bop-path $(BOP_PATH) \
-		--distrib-root results/tless-distrib --param weights=$(TLESS_RUN)/model.pt \
+		--distrib-root results/tless-distrib --gt-info-root results/tless-gtinfo --param weights=$(TLESS_RUN)/model.pt \
 		--param models=$(BOP_PATH)/tless/models_cad --out results/corr2distrib-tless-real
 
 clean:

@@ -62,6 +62,8 @@ def main() -> int:
     parser.add_argument("--bop-path", default=str(REPO / "data" / "bop"))
     parser.add_argument("--model-type", default=None)
     parser.add_argument("--distrib-root", default=None, help="scene_gt_distrib.json folders (bopdist annotate --out)")
+    parser.add_argument("--gt-info-root", default=None,
+                        help="scene_gt_info.json folders with the GT crop boxes (bopdist gt-info --out)")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="corr2distrib parameter for both methods (e.g. weights=PATH, models=DIR)")
     parser.add_argument("--out", default=str(REPO / "results" / "bench-corr2distrib"))
@@ -70,7 +72,7 @@ def main() -> int:
 
     params = method_parameters(args.param)
     dataset = BopDataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
-    harness = EvalParams(distrib_root=args.distrib_root)
+    harness = EvalParams(distrib_root=args.distrib_root, gt_info_root=args.gt_info_root)
     runs = {}
     for name in ("corr2distrib", "corr2distrib-single"):
         out = Path(args.out) / f"{name}_{args.dataset}-{args.split}"

@@ -83,10 +83,13 @@ class PoseDistributionMethod(Protocol):
 class EvalParams:
     """Harness parameters. box: the scene_gt_info box of the GT crops ("bbox_visib" or "bbox_obj");
     distrib_root: folder of the scene folders holding scene_gt_distrib.json (``bopdist annotate
-    --out``) when they are not in the split folder (e.g. a read-only dataset)."""
+    --out``) when they are not in the split folder (e.g. a read-only dataset); gt_info_root: folder of
+    the scene folders whose scene_gt_info.json gives the GT crop boxes (``bopdist gt-info --out``)
+    when the split's own has none (the real T-LESS slice's holds visib_fract only)."""
 
     box: str = "bbox_visib"
     distrib_root: str | None = None
+    gt_info_root: str | None = None
     distribution: DistributionParams = DistributionParams()
 
     def __post_init__(self):
@@ -105,13 +108,32 @@ class EvalSummary:
     single: dict
 
 
-def _gt_boxes(dataset: BopDataset, scene_id: int, key: str) -> dict[int, list[list[int]]]:
-    path = dataset.scene_path(scene_id) / "scene_gt_info.json"
+def _gt_boxes(dataset: BopDataset, scene_id: int, key: str, gt_info_root: str | None = None) -> dict[int, list]:
+    """Per image, the GT crop box of each GT instance (scene_gt order), from the split's
+    scene_gt_info.json or gt_info_root's."""
+    if gt_info_root is None:
+        path = dataset.scene_path(scene_id) / "scene_gt_info.json"
+        hint = (f" (render them: `bopdist gt-info --dataset {dataset.name} --split {dataset.split} --out DIR`, "
+                "then pass --gt-info-root DIR)")
+    else:
+        path = Path(gt_info_root) / f"{scene_id:06d}" / "scene_gt_info.json"
+        hint = ""
+        if not path.exists():
+            raise DataFileError(f"{path}: not found (run `bopdist gt-info --dataset {dataset.name} --split "
+                                f"{dataset.split} --out {gt_info_root}`)")
     info = read_json(path)
-    try:
-        return {int(im): [entry[key] for entry in entries] for im, entries in info.items()}
-    except (KeyError, TypeError):
-        raise DataFileError(f"{path}: every entry needs {key} for GT crops") from None
+    boxes = {}
+    for im, entries in info.items():
+        try:
+            boxes[int(im)] = [[int(v) for v in entry[key]] for entry in entries]
+            if any(len(box) != 4 for box in boxes[int(im)]):
+                raise ValueError
+        except (KeyError, TypeError, ValueError):
+            raise DataFileError(f"{path}: image {im}: every entry needs {key} (4 integers) for GT crops{hint}") from None
+        expected = len(dataset.scene_gt(scene_id).get(int(im), []))
+        if len(entries) != expected:
+            raise DataFileError(f"{path}: image {im} has {len(entries)} entries, scene_gt.json {expected}")
+    return boxes
 
 
 def default_gt_source(dataset: BopDataset, distrib_root: str | None = None):
@@ -193,16 +215,20 @@ def run_evaluation(method: PoseDistributionMethod, dataset: BopDataset, out_dir:
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
+    harness = json.loads(json.dumps(asdict(params)))
+    if harness["gt_info_root"] is None:  # absent when unused: runs from before the option still resume
+        del harness["gt_info_root"]
     config = {"method": method.name, "method_config": method.config(), "dataset": dataset.name,
               "split": dataset.split, "bop_path": str(dataset.root), "model_type": dataset.model_type,
-              "harness": json.loads(json.dumps(asdict(params)))}
+              "harness": harness}
     config_path = out_dir / "config.json"
     if config_path.exists() and read_json(config_path) != config:
         raise DataFileError(f"{config_path}: this folder holds a run with another configuration; "
                             "use another --out or delete it")
-    atomic_write_json(config_path, config)
     images = target_images(dataset, params.distribution.visib_gt_min)
-    boxes = {s: _gt_boxes(dataset, s, params.box) for s in sorted({i.scene_id for i in images})}
+    # The boxes first: a run refused for its input leaves no config.json behind to block the fixed rerun.
+    boxes = {s: _gt_boxes(dataset, s, params.box, params.gt_info_root) for s in sorted({i.scene_id for i in images})}
+    atomic_write_json(config_path, config)
     cache = out_dir / "cache"
     records, cached = [], 0
     for image in tqdm(images, desc=f"eval {method.name}", unit="img", disable=not progress):

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bopdist_eval.report.reported import REPORTED_DATASET
 from bopdist_eval.report.runs import Run
 from bopdist_eval.report.tables import DISTRIBUTION_METRICS, Table
 
@@ -51,7 +52,7 @@ def pr_curves_figure(runs: list[Run], path: str | Path) -> Path:
         ax.set_ylabel("precision / recall")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left")
     figure.tight_layout()
     return _save(figure, Path(path))
 
@@ -70,9 +71,10 @@ def ablation_figure(table: Table, path: str | Path) -> Path | None:
         for source in dict.fromkeys(block["source"]):
             rows = block[block["source"] == source].sort_values("value")
             style = "--" if source == "reported" else "-"
+            where = f", {REPORTED_DATASET}: the paper's" if source == "reported" else ""
             for metric in DISTRIBUTION_METRICS:
                 ax.plot(rows["value"].astype(float), rows[metric], style, marker="o", markersize=3,
-                        color=colours[metric], label=f"{metric} ({source})")
+                        color=colours[metric], label=f"{metric} ({source}{where})")
         ax.set_xlabel(_PARAMETER_LABELS.get(parameter, parameter))
         ax.set_ylim(0, 1)
         ax.grid(True, alpha=0.3)

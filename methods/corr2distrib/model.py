@@ -26,10 +26,11 @@ CHECKPOINT_VERSION = 1
 
 def build_networks(config: dict) -> tuple[QueryNetwork, KeyModels]:
     """The networks described by a training config (see train.TrainConfig)."""
-    query = QueryNetwork(config["width"], config["descriptor_dim"], config["frame_repr"])
+    query = QueryNetwork(config["width"], config["descriptor_dim"], config["frame_repr"],
+                         config.get("min_channels", 0))
     keys = KeyModels(config["obj_ids"], torch.tensor(config["centres"]), torch.tensor(config["radii"]),
                      config["descriptor_dim"], config["frame_repr"], config["siren_width"], config["siren_layers"],
-                     config.get("siren_omega0", 30.0))
+                     config.get("siren_omega0", 30.0), config.get("siren_first_omega0"))
     return query, keys
 
 

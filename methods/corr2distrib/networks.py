@@ -106,9 +106,13 @@ class ResNet18Encoder(nn.Module):
 
 class QueryNetwork(nn.Module):
     """ψ: crop (B, 3, S, S) in [0, 1] -> mask logits (B, 2, S, S), descriptors (B, E, S, S),
-    frame channels (B, 3 or 6, S, S). S must be a multiple of 32."""
+    frame channels (B, 3 or 6, S, S). S must be a multiple of 32. min_channels: the fewest
+    channels of a decoder level and of the full-resolution layer (at width 0.25 the encoder's
+    16-channel stride-2/4 skips would otherwise leave the 2 + E + 6 outputs of the head a
+    16- and then 8-channel bottleneck, fewer than the outputs themselves); 0: the skips' widths."""
 
-    def __init__(self, width: float = 0.25, descriptor_dim: int = 12, frame_repr: str = "axis_angle"):
+    def __init__(self, width: float = 0.25, descriptor_dim: int = 12, frame_repr: str = "axis_angle",
+                 min_channels: int = 0):
         super().__init__()
         if frame_repr not in FRAME_CHANNELS:
             raise ValueError(f"frame_repr must be one of {sorted(FRAME_CHANNELS)}, got {frame_repr!r}")
@@ -119,12 +123,20 @@ class QueryNetwork(nn.Module):
         decoder = []
         previous = skips[-1]
         for skip in reversed(skips[:-1]):  # up to strides 16, 8, 4, 2
-            decoder.append(nn.Sequential(_conv_bn_relu(previous + skip, skip), _conv_bn_relu(skip, skip)))
-            previous = skip
+            out = max(skip, min_channels)
+            decoder.append(nn.Sequential(_conv_bn_relu(previous + skip, out), _conv_bn_relu(out, out)))
+            previous = out
         self.decoder = nn.ModuleList(decoder)
         full = max(8, skips[0] // 2)
         self.image_skip = _conv_bn_relu(3, full)
-        self.full_resolution = _conv_bn_relu(previous + full, full)
+        if min_channels:
+            # The full-resolution layer: 1x1 (a 3x3 at S x S would cost more than the rest of the network).
+            full_out = max(full, min_channels)
+            self.full_resolution = nn.Sequential(nn.Conv2d(previous + full, full_out, 1, bias=False),
+                                                 nn.BatchNorm2d(full_out), nn.ReLU(inplace=True))
+            full = full_out
+        else:
+            self.full_resolution = _conv_bn_relu(previous + full, full)
         self.head = nn.Conv2d(full, 2 + descriptor_dim + FRAME_CHANNELS[frame_repr], 1)
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
@@ -164,9 +176,10 @@ class SineLayer(nn.Module):
 class Siren(nn.Module):
     """(N, 3) normalised points -> (N, out_features)."""
 
-    def __init__(self, out_features: int, width: int = 128, layers: int = 3, omega0: float = 30.0):
+    def __init__(self, out_features: int, width: int = 128, layers: int = 3, omega0: float = 30.0,
+                 first_omega0: float | None = None):
         super().__init__()
-        blocks = [SineLayer(3, width, omega0, first=True)]
+        blocks = [SineLayer(3, width, omega0 if first_omega0 is None else first_omega0, first=True)]
         blocks += [SineLayer(width, width, omega0) for _ in range(layers - 1)]
         self.body = nn.Sequential(*blocks)
         # Output layer: unit-scale outputs (SIREN's hidden-layer bound divided by ω0 would make the keys
@@ -187,7 +200,8 @@ class KeyModels(nn.Module):
     the box centre and the largest distance to it)."""
 
     def __init__(self, obj_ids: list[int], centres: torch.Tensor, radii: torch.Tensor, descriptor_dim: int = 12,
-                 frame_repr: str = "axis_angle", width: int = 128, layers: int = 3, omega0: float = 30.0):
+                 frame_repr: str = "axis_angle", width: int = 128, layers: int = 3, omega0: float = 30.0,
+                 first_omega0: float | None = None):
         super().__init__()
         self.obj_ids = [int(o) for o in obj_ids]
         self.descriptor_dim = descriptor_dim
@@ -195,7 +209,8 @@ class KeyModels(nn.Module):
         self.register_buffer("centres", torch.as_tensor(centres, dtype=torch.float32).reshape(-1, 3))
         self.register_buffer("radii", torch.as_tensor(radii, dtype=torch.float32).reshape(-1))
         self.sirens = nn.ModuleList(
-            Siren(descriptor_dim + FRAME_CHANNELS[frame_repr], width, layers, omega0) for _ in self.obj_ids)
+            Siren(descriptor_dim + FRAME_CHANNELS[frame_repr], width, layers, omega0, first_omega0)
+            for _ in self.obj_ids)
 
     def index(self, obj_id: int) -> int:
         try:

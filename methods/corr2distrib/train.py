@@ -52,17 +52,19 @@ class TrainConfig:
     crop_size: int = 96
     padding: float = 1.25
     width: float = 0.25
+    min_channels: int = 32
     descriptor_dim: int = 12
     frame_repr: str = "6d"
     siren_width: int = 128
     siren_layers: int = 3
     siren_omega0: float = 30.0
+    siren_first_omega0: float | None = None
     positives: int = 512
     negatives: int = 512
     model_points: int = 3000
     batch_size: int = 16
     steps: int = 5000
-    lr: float = 2e-3
+    lr: float = 5e-3
     key_lr_scale: float = 0.05
     weight_decay: float = 1e-4
     warmup_steps: int = 100
@@ -73,9 +75,10 @@ class TrainConfig:
 
 
 PRESETS = {
-    # 96 px, x0.25 UNet (0.9 M parameters) + 8 SIRENs of width 128: ~0.5 s per step of 16 crops on one core.
+    # 96 px, x0.25 UNet with 32-channel thin levels + 8 SIRENs of width 128: ~0.7 s per step of 16 crops
+    # on one core.
     "cpu": TrainConfig(),
-    "paper": TrainConfig(preset="paper", crop_size=224, width=1.0, frame_repr="axis_angle", siren_width=256,
+    "paper": TrainConfig(preset="paper", crop_size=224, width=1.0, min_channels=0, frame_repr="axis_angle", siren_width=256,
                          positives=1024, negatives=1024, model_points=50000, steps=100000, lr=1e-3, threads=0),
 }
 

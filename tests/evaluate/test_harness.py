@@ -100,3 +100,43 @@ def test_a_method_returning_non_finite_poses_is_named(synth_root, tmp_path):
 
     with pytest.raises(DataFileError, match=r"broken: scene \d+, image \d+, instance \d+: scores has non-finite"):
         run_evaluation(Broken(), BopDataset(synth_root, "synth", "test"), tmp_path / "run", progress=False)
+
+
+def test_gt_crop_boxes_from_a_gt_info_root(synth_root, tmp_path):
+    """A split whose scene_gt_info.json has no boxes (the real T-LESS slice's has visib_fract only)
+    is refused with the way out; boxes from a `bopdist gt-info --out` folder crop the same."""
+    import shutil
+
+    root = tmp_path / "bop"
+    shutil.copytree(synth_root / "synth", root / "synth")
+    boxes_root = tmp_path / "gtinfo"
+    infos = {}
+    for scene in sorted((root / "synth" / "test").iterdir()):
+        infos[int(scene.name)] = info = json.loads((scene / "scene_gt_info.json").read_text())
+        (boxes_root / scene.name).mkdir(parents=True)
+        (boxes_root / scene.name / "scene_gt_info.json").write_text(json.dumps(info))
+        (scene / "scene_gt_info.json").write_text(json.dumps(
+            {im: [{"visib_fract": e["visib_fract"]} for e in entries] for im, entries in info.items()}))
+    info = infos[1]
+    dataset = BopDataset(root, "synth", "test")
+    with pytest.raises(DataFileError, match=r"scene_gt_info.json: image \d+: every entry needs bbox_visib.*"
+                                            r"bopdist gt-info .*--gt-info-root"):
+        run_evaluation(GTOracle(str(synth_root)), dataset, tmp_path / "refused", progress=False)
+    assert not (tmp_path / "refused" / "config.json").exists()  # nothing left to block the fixed rerun
+    method = GTOracle(str(synth_root))
+    summary = run_evaluation(method, dataset, tmp_path / "run", EvalParams(gt_info_root=str(boxes_root)),
+                             progress=False)
+    assert summary.single["mssd"]["AR"] == 1.0
+    for request in method.requests:
+        assert list(request.box) == infos[request.scene_id][str(request.im_id)][request.inst_id]["bbox_visib"]
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["harness"]["gt_info_root"] == str(boxes_root)
+    # A root without the scene, and a root whose entries do not match scene_gt.json, are named.
+    with pytest.raises(DataFileError, match="000001/scene_gt_info.json: not found.*bopdist gt-info"):
+        run_evaluation(GTOracle(str(synth_root)), dataset, tmp_path / "missing",
+                       EvalParams(gt_info_root=str(tmp_path / "nowhere")), progress=False)
+    im = next(iter(info))
+    (boxes_root / "000001" / "scene_gt_info.json").write_text(json.dumps({**info, im: info[im][:-1]}))
+    with pytest.raises(DataFileError, match=f"image {im} has {len(info[im]) - 1} entries, scene_gt.json"):
+        run_evaluation(GTOracle(str(synth_root)), dataset, tmp_path / "short",
+                       EvalParams(gt_info_root=str(boxes_root)), progress=False)

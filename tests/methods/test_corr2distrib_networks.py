@@ -32,6 +32,19 @@ def test_query_network_outputs_per_pixel(frame_repr, channels):
         net(torch.rand(1, 3, 90, 90))
 
 
+def test_min_channels_widens_the_thin_decoder_levels_only():
+    thin = QueryNetwork(0.25, 12, "6d")
+    wide = QueryNetwork(0.25, 12, "6d", min_channels=32)
+    assert [level[1][0].out_channels for level in thin.decoder] == [64, 32, 16, 16]
+    assert [level[1][0].out_channels for level in wide.decoder] == [64, 32, 32, 32]
+    assert thin.head.in_channels == 8 and wide.head.in_channels == 32
+    with torch.no_grad():
+        masks, descriptors, frames = wide.eval()(torch.rand(1, 3, 64, 64))
+    assert masks.shape == (1, 2, 64, 64) and descriptors.shape == (1, 12, 64, 64) and frames.shape == (1, 6, 64, 64)
+    # Full width: every level is already wider than 32, only the full-resolution layer changes.
+    assert [level[1][0].out_channels for level in QueryNetwork(1.0, 12, "6d", 32).decoder] == [256, 128, 64, 64]
+
+
 def test_axis_angle_matches_rodrigues_and_is_smooth_at_zero():
     rng = np.random.default_rng(0)
     rotvecs = np.concatenate([rng.normal(size=(50, 3)) * 1.5, rng.normal(size=(5, 3)) * 1e-5, np.zeros((1, 3))])

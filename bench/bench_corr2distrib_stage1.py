@@ -1,0 +1,116 @@
+"""What a Corr2Distrib checkpoint's stage 1 has learned, per object, on prepared training crops.
+
+For ``--batches`` batches of crops drawn as the training draws them (same augmentations, seeds
+outside any training run's), with the network in eval mode:
+
+- mask IoU: the visible mask (logit > 0) against the crop's visible mask;
+- match error: each sampled visible pixel's argmax match over ``--points`` surface samples of its
+  object, its distance to the true surface point under the pixel, the smallest over the object's
+  global symmetries (models_info, or ``--found-symmetries``; a match on a symmetric copy is
+  correct) — in mm and as a fraction of the diameter, median and share within 10 % of the diameter;
+- frame error: the geodesic angle between the pixel's rotation ψ_LF(x)·φ_LF(h(x)) and the GT
+  rotation (what the training's frame loss measures), median and share within 20°.
+
+These are the numbers behind "the masks are learned, the descriptors are not" and tell recipes
+apart long before a full evaluation would. Last line: ``BENCH stage1 iou=.. match_median_mm=..
+match_within_10pct=.. frame_median_deg=..``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from dataclasses import fields  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import torch  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bopdist_eval.data.datasets import BopDataset  # noqa: E402
+from bopdist_eval.evaluate.gt import models_info_with_found_symmetries  # noqa: E402
+from bopdist_eval.geometry.symmetries import symmetry_transforms  # noqa: E402
+from methods.corr2distrib.data import load_crops  # noqa: E402
+from methods.corr2distrib.model import build_networks, load_checkpoint  # noqa: E402
+from methods.corr2distrib.networks import frames_from_output  # noqa: E402
+from methods.corr2distrib.train import TrainConfig, geodesic_angle, make_batch, surface_samples  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("weights", help="a checkpoint (model.pt or last.pt)")
+    parser.add_argument("--crops", required=True, help="prepared crops (the training's --crops or OUT/crops)")
+    parser.add_argument("--bop-path", default=str(REPO / "data" / "bop"))
+    parser.add_argument("--dataset", default=None, help="default: the checkpoint's")
+    parser.add_argument("--found-symmetries", default=None,
+                        help="a `bopdist symmetries --out` folder: its global symmetries replace models_info's "
+                             "(for models_info without symmetry annotations, e.g. the T-LESS CAD models)")
+    parser.add_argument("--batches", type=int, default=8)
+    parser.add_argument("--points", type=int, default=3000)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    checkpoint = load_checkpoint(args.weights)
+    full = checkpoint["config"]
+    query, keys = build_networks(full)
+    query.load_state_dict(checkpoint["query"])
+    keys.load_state_dict(checkpoint["keys"])
+    query.eval()
+    keys.eval()
+    config = TrainConfig(**{f.name: full[f.name] for f in fields(TrainConfig) if f.name in full})
+    dataset = BopDataset(args.bop_path, args.dataset or full["dataset"], "train_pbr")
+    info = dataset.models_info
+    if args.found_symmetries:
+        info = models_info_with_found_symmetries(info, args.found_symmetries)
+    crops = load_crops(args.crops)
+    surfaces = surface_samples(dataset, full["obj_ids"], count=args.points, seed=12345)
+    symmetries = {o: symmetry_transforms(info[o]) for o in full["obj_ids"]}
+
+    rows = []
+    with torch.no_grad():
+        for b in range(args.batches):
+            batch = make_batch(crops, surfaces, config, 10**9 + b)
+            mask_logits, descriptors, frame_channels = query(batch.images)
+            for i, obj_id in enumerate(batch.obj_ids):
+                predicted_mask = (mask_logits[i, 0] > 0).numpy()
+                true_mask = batch.visible[i].numpy() > 0.5
+                iou = (predicted_mask & true_mask).sum() / max(1, (predicted_mask | true_mask).sum())
+                v, u = torch.from_numpy(batch.pixels[i][:, 0]), torch.from_numpy(batch.pixels[i][:, 1])
+                query_desc = descriptors[i][:, v, u].T
+                surface = surfaces[obj_id]
+                key_desc, _ = keys(obj_id, torch.from_numpy(surface.astype(np.float32)))
+                matched = surface[(query_desc @ key_desc.T).argmax(1).numpy()]
+                sym_R, sym_t = symmetries[obj_id]
+                copies = np.einsum("sij,pj->psi", sym_R, batch.points[i]) + sym_t[None]   # (P, S, 3)
+                error = np.linalg.norm(copies - matched[:, None], axis=2).min(1)
+                _, key_frames = keys(obj_id, torch.from_numpy(batch.points[i].astype(np.float32)))
+                rotations = (frames_from_output(frame_channels[i][:, v, u].T, config.frame_repr)
+                             @ frames_from_output(key_frames, config.frame_repr))
+                angle = np.degrees(geodesic_angle(rotations, batch.R[i].expand_as(rotations)).numpy())
+                diameter = float(info[obj_id]["diameter"])
+                rows.append({"obj": obj_id, "iou": iou, "match_mm": np.median(error),
+                             "within_10pct": np.mean(error < 0.1 * diameter), "match_rel": np.median(error) / diameter,
+                             "frame_deg": np.median(angle), "frame_within_20": np.mean(angle < 20)})
+    table = pd.DataFrame(rows)
+    per_object = table.groupby("obj").agg(crops=("iou", "size"), iou=("iou", "mean"), match_mm=("match_mm", "median"),
+                                          match_rel=("match_rel", "median"), within_10pct=("within_10pct", "mean"),
+                                          frame_deg=("frame_deg", "median"),
+                                          frame_within_20=("frame_within_20", "mean"))
+    print(f"{args.weights}: step {checkpoint.get('step')}, {len(table)} crops of {args.crops}")
+    print("per object (match error: smallest over the global symmetries; medians per crop):")
+    print(per_object.to_string(float_format=lambda value: f"{value:.3f}"))
+    print(f"BENCH stage1 iou={table['iou'].mean():.3f} match_median_mm={table['match_mm'].median():.1f} "
+          f"match_within_10pct={table['within_10pct'].mean():.3f} frame_median_deg={table['frame_deg'].median():.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
