@@ -122,6 +122,7 @@ def _gt_boxes(dataset: BopDataset, scene_id: int, key: str, gt_info_root: str | 
             raise DataFileError(f"{path}: not found (run `bopdist gt-info --dataset {dataset.name} --split "
                                 f"{dataset.split} --out {gt_info_root}`)")
     info = read_json(path)
+    scene_gt = dataset.scene_gt(scene_id)
     boxes = {}
     for im, entries in info.items():
         try:
@@ -130,7 +131,7 @@ def _gt_boxes(dataset: BopDataset, scene_id: int, key: str, gt_info_root: str | 
                 raise ValueError
         except (KeyError, TypeError, ValueError):
             raise DataFileError(f"{path}: image {im}: every entry needs {key} (4 integers) for GT crops{hint}") from None
-        expected = len(dataset.scene_gt(scene_id).get(int(im), []))
+        expected = len(scene_gt.get(int(im), []))
         if len(entries) != expected:
             raise DataFileError(f"{path}: image {im} has {len(entries)} entries, scene_gt.json {expected}")
     return boxes

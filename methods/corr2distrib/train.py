@@ -46,7 +46,9 @@ class TrainConfig:
     multiplier of ResNet18's; E = descriptor_dim; frame_repr "axis_angle" (3 channels) or "6d";
     siren_width/layers: the keys; positives/negatives per crop (InfoNCE); model_points: |P| at
     inference; steps x batch_size crops; AdamW with lr (keys: lr x key_lr_scale), linear warm-up then
-    cosine decay; siren_omega0: ω0 of the keys' sine layers."""
+    cosine decay; siren_omega0: ω0 of the keys' sine layers (siren_first_omega0: of the first one,
+    None: the same); min_channels: the fewest channels of the UNet's decoder levels and
+    full-resolution layer (networks.QueryNetwork; 0: the skips' widths)."""
 
     preset: str = "cpu"
     crop_size: int = 96
