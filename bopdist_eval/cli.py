@@ -142,8 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--distrib-root", default=None, type=Path,
                        help="folder of the scene_gt_distrib.json scene folders when not in the split folder")
     sweep.add_argument("--gt-info-root", default=None, type=Path,
-                          help="folder of scene_gt_info.json scene folders giving the GT crop boxes (bopdist "
-                               "gt-info --out) when the split's own has none")
+                       help="folder of scene_gt_info.json scene folders giving the GT crop boxes (bopdist "
+                            "gt-info --out) when the split's own has none")
     sweep.add_argument("--out", default=None, type=Path,
                        help="output folder (default: results/sweep_<method>_<dataset>-<split>_<grid>)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -240,6 +240,11 @@ def _method_parameters(args) -> dict:
         raise CommandError(str(error)) from None
 
 
+def _harness_roots(args) -> dict:
+    """--distrib-root and --gt-info-root as EvalParams takes them (text, or None when not given)."""
+    return {name: str(getattr(args, name)) if getattr(args, name) else None for name in ("distrib_root", "gt_info_root")}
+
+
 def _run_eval(args) -> int:
     from bopdist_eval.evaluate.harness import EvalParams, method_instance, run_evaluation
 
@@ -249,9 +254,8 @@ def _run_eval(args) -> int:
     except TypeError as error:
         raise CommandError(f"--method {args.method}: {error}") from None
     out = args.out or Path("results") / f"{args.method}_{args.dataset}-{args.split}"
-    summary = run_evaluation(method, dataset, out, EvalParams(
-        box=args.box, distrib_root=str(args.distrib_root) if args.distrib_root else None,
-        gt_info_root=str(args.gt_info_root) if args.gt_info_root else None), progress=not args.quiet)
+    summary = run_evaluation(method, dataset, out, EvalParams(box=args.box, **_harness_roots(args)),
+                             progress=not args.quiet)
     print(f"eval: {summary.images} images ({summary.images_cached} from the cache), {summary.hypotheses} hypotheses, "
           f"GT: {summary.gt}")
     print(f"  P_MPD {summary.distrib['mpd']['P']:.4f}  R_MPD {summary.distrib['mpd']['R']:.4f}  "
@@ -285,8 +289,7 @@ def _run_sweep(args) -> int:
 
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
     out = args.out or Path("results") / f"sweep_{args.method}_{args.dataset}-{args.split}_{args.grid}"
-    harness = EvalParams(distrib_root=str(args.distrib_root) if args.distrib_root else None,
-                         gt_info_root=str(args.gt_info_root) if args.gt_info_root else None)
+    harness = EvalParams(**_harness_roots(args))
     rows = run_sweep(args.method, _method_parameters(args), dataset, out, args.grid,
                      workers=args.workers or os.cpu_count() or 1, executor=args.executor,
                      ray_address=args.ray_address, harness=harness, progress=not args.quiet)

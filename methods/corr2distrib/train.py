@@ -80,8 +80,9 @@ PRESETS = {
     # 96 px, x0.25 UNet with 32-channel thin levels + 8 SIRENs of width 128: ~0.7 s per step of 16 crops
     # on one core.
     "cpu": TrainConfig(),
-    "paper": TrainConfig(preset="paper", crop_size=224, width=1.0, min_channels=0, frame_repr="axis_angle", siren_width=256,
-                         positives=1024, negatives=1024, model_points=50000, steps=100000, lr=1e-3, threads=0),
+    "paper": TrainConfig(preset="paper", crop_size=224, width=1.0, min_channels=0, frame_repr="axis_angle",
+                         siren_width=256, positives=1024, negatives=1024, model_points=50000, steps=100000, lr=1e-3,
+                         threads=0),
 }
 
 
