@@ -92,10 +92,15 @@ ablation: data-test
 		--sweep results/ablation --reported --out results
 
 # Reproduce the bundled Corr2Distrib weights: the `cpu` preset on the synthetic training split
-# (about an hour on 2 cores; resumable: rerun to continue).
+# (5,000 steps, about an hour and a quarter on one core), then 9,000 more steps started from it with a
+# schedule of their own (lr 3e-3, another seed, 2 threads: about an hour and a half). Resumable:
+# rerun to continue; a finished stage is skipped.
+TRAIN_RUN := results/train/corr2distrib_synth_cpu
 train: data
+	$(VENV)/bin/bopdist train corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu --out $(TRAIN_RUN)
 	$(VENV)/bin/bopdist train corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
-		--install methods/corr2distrib/weights/synth-cpu.pt
+		--param init=$(TRAIN_RUN)/model.pt --param steps=9000 --param lr=3e-3 --param seed=1 --param threads=2 \
+		--out $(TRAIN_RUN)_cont --install methods/corr2distrib/weights/synth-cpu.pt
 
 # Real images: the `cpu` preset trained on synthetic renders of the T-LESS CAD models of scene 1
 # (objects 2, 25, 29, 30), evaluated with GT crops on the 50 real test images of ../shared under

@@ -12,7 +12,8 @@ prints:
   number of poses it returns, and the best-pose AR of both methods;
 - the time per crop and per stage (network forward, correspondences, hypotheses, density filter,
   PnP, scoring), as the harness measured it (a crop served from the stage-1 cache counts under
-  "stage1_cached" instead of "network").
+  "stage1_cached" instead of "network", one served from the stage-2 cache under
+  "correspondences_cached" instead of "correspondences").
 
 Time per crop depends on the machine's load: run it alone (``--threads 1`` is the default, as
 METHOD.md's timings). Last line: ``BENCH corr2distrib P_MPD=.. R_MPD=.. P_MSD=.. R_MSD=..

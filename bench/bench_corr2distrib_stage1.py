@@ -25,7 +25,7 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import sys  # noqa: E402
-from dataclasses import fields  # noqa: E402
+from dataclasses import fields, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -65,7 +65,9 @@ def main() -> int:
     keys.load_state_dict(checkpoint["keys"])
     query.eval()
     keys.eval()
-    config = TrainConfig(**{f.name: full[f.name] for f in fields(TrainConfig) if f.name in full})
+    # Seed 0 whatever the checkpoint's: every checkpoint is measured on the same batches (steps 10^9 + b,
+    # past any training run's).
+    config = replace(TrainConfig(**{f.name: full[f.name] for f in fields(TrainConfig) if f.name in full}), seed=0)
     dataset = BopDataset(args.bop_path, args.dataset or full["dataset"], "train_pbr")
     info = dataset.models_info
     if args.found_symmetries:

@@ -9,8 +9,8 @@ defaults (k ∈ {3, 4, 5, 6}, τ_corr ∈ {0.60, 0.65, 0.70, 0.75, 0.80}, τ_den
 τ_score ∈ {0.80, 0.85, 0.90, 0.95}: 14 configurations), ``full`` is their product (320).
 
 The first configuration (the defaults) runs alone first, so the method's per-crop cache (for
-Corr2Distrib: stage 1, the network) is filled once; the others then run in parallel and only redo
-the stages that depend on the parameters. Executors: ``process`` (a pool of spawned processes on
+Corr2Distrib: stage 1, the network, and stage 2, the correspondences at the default τ_corr) is
+filled once; the others then run in parallel and only redo the stages that depend on the parameters. Executors: ``process`` (a pool of spawned processes on
 this machine), ``serial``, or ``ray`` (Ray's task API: ``ray.init(address)`` joins a cluster, no
 address starts a local one; the folders must be on storage the workers share).
 """

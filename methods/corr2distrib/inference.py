@@ -224,14 +224,25 @@ class Correspondences:
     """Stage 2 output. pixel (C,) int64 flat pixel index (row * W + column); uv (C, 2) float64
     pixel coordinates (column, row); point (C,) int64 model point index. The correspondences are
     ordered by pixel (row-major), then by point index. mask_pixel (M,) int64 flat indices of the
-    mask pixels; log_probability (M, N) float32 log p(X|x) of every model point at each mask pixel
-    (the log-softmax, kept for scoring: M * N * 4 bytes, 40 MB at 2000 pixels x 5000 points)."""
+    mask pixels; log_normaliser (M,) float32 logsumexp over the model points of the logits at each
+    mask pixel, so log p(X|x) = ψ_d(x)·φ_d(X) - log_normaliser (scoring recomputes the few logits
+    it needs instead of keeping the (M, N) matrix: 40 MB at 2000 pixels x 5000 points)."""
 
     pixel: np.ndarray
     uv: np.ndarray
     point: np.ndarray
     mask_pixel: np.ndarray
-    log_probability: np.ndarray
+    log_normaliser: np.ndarray
+
+    @classmethod
+    def from_arrays(cls, row: np.ndarray, point: np.ndarray, mask_pixel: np.ndarray, log_normaliser: np.ndarray,
+                    width: int) -> "Correspondences":
+        """From the matches as (row into mask_pixel, point) pairs (what the method's cache stores)."""
+        mask_pixel = np.asarray(mask_pixel, dtype=np.int64)
+        pixel = mask_pixel[np.asarray(row, dtype=np.int64)]
+        uv = np.stack([pixel % width, pixel // width], axis=1).astype(np.float64)
+        return cls(pixel=pixel, uv=uv, point=np.asarray(point, dtype=np.int64), mask_pixel=mask_pixel,
+                   log_normaliser=np.asarray(log_normaliser, dtype=np.float32))
 
 
 @dataclass(frozen=True, eq=False)
@@ -267,43 +278,34 @@ def select_correspondences(query: np.ndarray, keys: np.ndarray, tau_corr: float,
 
     query (M, E) float32 pixel descriptors, keys (N, E) float32. The ratio test is
     logit(X) >= max_Y logit(Y) + log τ_corr (the softmax normaliser cancels). Returns
-    (row (C,) int64 index into query, point (C,) int64, log_probability (M, N) float32, the
-    log-softmax of the logits per row). Chunked over pixels (the chunk's exp buffer stays in cache).
+    (row (C,) int64 index into query, point (C,) int64, log_normaliser (M,) float32, the
+    logsumexp of the logits per row). Chunked over pixels (the chunk's buffer stays in cache).
     """
     query = np.asarray(query, dtype=np.float32)
     keys_t = np.ascontiguousarray(np.asarray(keys, dtype=np.float32).T)
     log_ratio = np.float32(np.log(tau_corr))
-    log_probability = np.empty((len(query), keys_t.shape[1]), dtype=np.float32)
-    scratch = np.empty((min(chunk_pixels, len(query)), keys_t.shape[1]), dtype=np.float32)
+    normaliser = np.empty(len(query), dtype=np.float32)
+    logits_buffer = np.empty((min(chunk_pixels, len(query)), keys_t.shape[1]), dtype=np.float32)
     rows, points = [], []
     for start in range(0, len(query), chunk_pixels):
-        block = log_probability[start:start + chunk_pixels]
-        np.matmul(query[start:start + chunk_pixels], keys_t, out=block)  # logits (c, N)
-        best = block.max(axis=1, keepdims=True)
-        row, point = np.nonzero(block >= best + log_ratio)
+        block = query[start:start + chunk_pixels]
+        logits = logits_buffer[:len(block)]
+        np.matmul(block, keys_t, out=logits)  # (c, N)
+        best = logits.max(axis=1, keepdims=True)
+        row, point = np.nonzero(logits >= best + log_ratio)
         rows.append(row + start)
         points.append(point)
-        shifted = scratch[:len(block)]
-        np.subtract(block, best, out=shifted)
-        np.exp(shifted, out=shifted)
-        block -= best + np.log(shifted.sum(axis=1, keepdims=True))  # log-softmax
+        logits -= best
+        np.exp(logits, out=logits)
+        normaliser[start:start + len(block)] = best[:, 0] + np.log(logits.sum(axis=1))
     if not rows:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), log_probability
-    return np.concatenate(rows).astype(np.int64), np.concatenate(points).astype(np.int64), log_probability
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), normaliser
+    return np.concatenate(rows).astype(np.int64), np.concatenate(points).astype(np.int64), normaliser
 
 
 def log_normaliser(query: np.ndarray, keys: np.ndarray, chunk_pixels: int = 128) -> np.ndarray:
     """logsumexp_Y (query @ keys.T) per row: (M,) float32 for query (M, E), keys (N, E)."""
-    query = np.asarray(query, dtype=np.float32)
-    keys_t = np.ascontiguousarray(np.asarray(keys, dtype=np.float32).T)
-    out = np.empty(len(query), dtype=np.float32)
-    for start in range(0, len(query), chunk_pixels):
-        logits = query[start:start + chunk_pixels] @ keys_t
-        best = logits.max(axis=1)
-        logits -= best[:, None]
-        np.exp(logits, out=logits)
-        out[start:start + len(logits)] = best + np.log(logits.sum(axis=1))
-    return out
+    return select_correspondences(query, keys, 1.0, chunk_pixels)[2]
 
 
 def limit_matches_per_row(row: np.ndarray, point: np.ndarray, limit: int, seed: int = 0
@@ -330,15 +332,12 @@ def limit_matches_per_row(row: np.ndarray, point: np.ndarray, limit: int, seed: 
 
 def find_correspondences(stage1: Stage1Output, points: PointSet, params: InferenceParams) -> Correspondences:
     """Stage 2 on a crop: query the pixels with mask >= params.mask_threshold (see
-    :func:`select_correspondences`)."""
-    width = stage1.width
+    :func:`select_correspondences`), at most params.max_matches_per_pixel matches per pixel."""
     mask_pixel = np.flatnonzero(stage1.mask.ravel() >= params.mask_threshold).astype(np.int64)
     query = stage1.descriptors.reshape(-1, stage1.descriptors.shape[-1])[mask_pixel]
-    row, point, log_probability = select_correspondences(query, points.keys, params.tau_corr, params.chunk_pixels)
+    row, point, normaliser = select_correspondences(query, points.keys, params.tau_corr, params.chunk_pixels)
     row, point = limit_matches_per_row(row, point, params.max_matches_per_pixel, params.seed)
-    pixel = mask_pixel[row]
-    uv = np.stack([pixel % width, pixel // width], axis=1).astype(np.float64)
-    return Correspondences(pixel=pixel, uv=uv, point=point, mask_pixel=mask_pixel, log_probability=log_probability)
+    return Correspondences.from_arrays(row, point, mask_pixel, normaliser, stage1.width)
 
 
 # --------------------------------------------------------------------------------------------
@@ -529,8 +528,8 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
     Over the visible projected model points (:func:`visible_projections`, tolerance
     params.zbuffer_tolerance_px * t_z / f): γ_desc = mean log p(X | pixel) / log N + 1 (1 for a
     certain match, 0 for a uniform softmax), γ_mask = mean mask probability at the pixels. Poses
-    with no visible point get -inf for both. log p at the mask pixels comes from stage 2
-    (``matches``; recomputed when None). At other pixels it is taken as uniform, -log N (a zero
+    with no visible point get -inf for both. log p at the mask pixels is the logit less stage 2's
+    normaliser (``matches``; recomputed when None). At other pixels it is taken as uniform, -log N (a zero
     term), unless params.score_descriptors_outside_mask. Chunked over poses
     (params.chunk_elements poses × points at once).
     """
@@ -540,7 +539,6 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
     count = len(points)
     row_of_pixel = np.full(height * width, -1, dtype=np.int64)
     row_of_pixel[matches.mask_pixel] = np.arange(len(matches.mask_pixel))
-    log_probability = matches.log_probability.reshape(-1)
     descriptors = stage1.descriptors.reshape(height * width, -1)
     mask = stage1.mask.reshape(-1)
     outside_normaliser = np.full(height * width, np.nan, dtype=np.float32)  # filled on demand
@@ -557,13 +555,14 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
         row = row_of_pixel[pixel]
         known = row >= 0
         log_likelihood = np.full(len(pixel), -np.log(count), dtype=np.float32)
-        log_likelihood[known] = log_probability[row[known] * count + point[known]]
+        logit = np.einsum("ve,ve->v", descriptors[pixel[known]].astype(np.float32), points.keys[point[known]])
+        log_likelihood[known] = logit - matches.log_normaliser[row[known]]
         if params.score_descriptors_outside_mask and not known.all():
             other_pixel, other_point = pixel[~known], point[~known]
             missing = np.unique(other_pixel[np.isnan(outside_normaliser[other_pixel])])
             if len(missing):
                 outside_normaliser[missing] = log_normaliser(descriptors[missing], points.keys, params.chunk_pixels)
-            logit = np.einsum("ve,ve->v", descriptors[other_pixel], points.keys[other_point])
+            logit = np.einsum("ve,ve->v", descriptors[other_pixel].astype(np.float32), points.keys[other_point])
             log_likelihood[~known] = logit - outside_normaliser[other_pixel]
         visible = np.bincount(pose, minlength=stop - start)
         seen = visible > 0
@@ -598,10 +597,13 @@ def _empty_result(timing: dict, counts: dict) -> InferenceResult:
                            gamma_desc=np.zeros(0), gamma_mask=np.zeros(0), timing=timing, counts=counts)
 
 
-def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = InferenceParams()) -> InferenceResult:
+def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = InferenceParams(),
+          matches: Correspondences | None = None) -> InferenceResult:
     """Stages 2-6 on one crop: the pose distribution (poses in the crop camera, sorted by score).
 
-    Empty cases (no mask pixel, no cell over τ_dens, every PnP failing) give an empty result.
+    matches: stage 2's output for these params (e.g. from a cache; its time is then the caller's to
+    report, and timing has no "correspondences"). Empty cases (no mask pixel, no cell over τ_dens,
+    every PnP failing) give an empty result.
     """
     if stage1.descriptors.shape[-1] != points.keys.shape[-1]:
         raise ValueError(f"descriptor size {stage1.descriptors.shape[-1]} does not match the key size "
@@ -610,9 +612,12 @@ def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = Infe
     counts = dict.fromkeys(("mask_pixels", "correspondences", "hypotheses_kept", "dense_cells", "groups",
                             "pnp_poses", "poses_before_score", "poses_after_score"), 0)
 
-    clock = time.perf_counter()
-    matches = find_correspondences(stage1, points, params)
-    timing["correspondences"] = time.perf_counter() - clock
+    if matches is None:
+        clock = time.perf_counter()
+        matches = find_correspondences(stage1, points, params)
+        timing["correspondences"] = time.perf_counter() - clock
+    else:
+        del timing["correspondences"]
     counts["mask_pixels"] = len(matches.mask_pixel)
     counts["correspondences"] = len(matches.point)
     if len(matches.point) == 0:
@@ -653,17 +658,26 @@ def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = Infe
                            gamma_mask=gamma_mask[kept], timing=timing, counts=counts)
 
 
+def single_pose_params(params: InferenceParams) -> InferenceParams:
+    """Stage 2's parameters in the single-pose baseline: the argmax match of each pixel."""
+    return replace(params, tau_corr=1.0)
+
+
 def infer_single(stage1: Stage1Output, points: PointSet, params: InferenceParams = InferenceParams(),
-                 max_points: int = 1024) -> InferenceResult:
+                 max_points: int = 1024, matches: Correspondences | None = None) -> InferenceResult:
     """The single-pose baseline on the same network: one PnP-RANSAC over every mask pixel matched
     to its most likely point (τ_corr = 1, no rotation hypotheses, no density filter; SurfEmb's
     initial pose without its refinement), scored like the distribution's poses. At most one pose.
+    matches: stage 2's output for :func:`single_pose_params` (as in :func:`infer`).
     """
     timing = dict.fromkeys(("correspondences", "pnp", "scoring"), 0.0)
     counts = {"mask_pixels": 0, "correspondences": 0, "pnp_poses": 0}
-    clock = time.perf_counter()
-    matches = find_correspondences(stage1, points, replace(params, tau_corr=1.0))
-    timing["correspondences"] = time.perf_counter() - clock
+    if matches is None:
+        clock = time.perf_counter()
+        matches = find_correspondences(stage1, points, single_pose_params(params))
+        timing["correspondences"] = time.perf_counter() - clock
+    else:
+        del timing["correspondences"]
     counts["mask_pixels"] = len(matches.mask_pixel)
     counts["correspondences"] = len(matches.point)
     if len(matches.point) < 4:

@@ -10,12 +10,21 @@ probability, descriptors and local frames as float16. Inference always uses the 
 (also when it has just computed them), so a cached and an uncached run give identical poses, and
 a sweep over k / τ_corr / τ_dens / τ_score runs the network once per crop. The crop key hashes
 the image bytes, K, the box, the crop size and padding: a changed image or box is never served a
-stale entry. ``cache_dir=""`` turns the cache off.
+stale entry.
+
+Stage-2 cache: ``cache_dir/<weights sha256[:16]>/matches/<crop key>_<key>.npz``, the crop's
+correspondences (the mask pixels, the (pixel, point) matches after τ_corr and the per-pixel cap,
+the softmax normalisers), keyed by everything they depend on besides stage 1: τ_corr, the mask
+threshold, the cap and its seed, and the point set (object, model file sha256, |P|, seed). A sweep
+over k / τ_dens / τ_score then skips stage 2 too. Entries are exact (integers and the float32
+normalisers), so cached and uncached runs give identical poses. ``cache_dir=""`` turns both caches
+off.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import time
 from dataclasses import asdict, fields
@@ -28,7 +37,8 @@ from bopdist_eval.geometry.surface import sample_surface
 from bopdist_eval.io import DataFileError
 from methods import register
 from methods.corr2distrib.crops import crop_camera, warp
-from methods.corr2distrib.inference import InferenceParams, PointSet, Stage1Output, infer, infer_single
+from methods.corr2distrib.inference import (Correspondences, InferenceParams, PointSet, Stage1Output,
+                                            find_correspondences, infer, infer_single, single_pose_params)
 
 #: The bundled checkpoint: the ``cpu`` preset trained on the synthetic dataset (``make train``).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "synth-cpu.pt"
@@ -85,6 +95,7 @@ class Corr2Distrib:
         self.seed = int(seed)
         self.cache_dir = Path(cache_dir) / self.weights_sha256[:16] if cache_dir else None
         self._point_sets: dict[int, PointSet] = {}
+        self._model_sha256: dict[int, str] = {}
 
     def config(self) -> dict:
         return {"weights": str(self.weights), "weights_sha256": self.weights_sha256,
@@ -101,6 +112,9 @@ class Corr2Distrib:
             if not path.exists():
                 raise DataFileError(f"{path}: model of object {obj_id} not found")
             mesh = load_mesh(path)
+            from methods.corr2distrib.model import file_sha256
+
+            self._model_sha256[obj_id] = file_sha256(path)
             points = sample_surface(mesh.vertices, mesh.faces, self.model_points,
                                     np.random.default_rng([self.seed, obj_id]))[0]
             keys = self.model.point_keys(obj_id, points)
@@ -136,8 +150,45 @@ class Corr2Distrib:
             tmp.replace(path)
         return Stage1Output(mask, descriptors, frames, camera.K), False
 
-    def _infer(self, stage1: Stage1Output, points: PointSet):
-        return infer(stage1, points, self.params)
+    # Stage 2 --------------------------------------------------------------------------------
+    def _stage2_params(self) -> InferenceParams:
+        return self.params
+
+    def _matches_key(self, request: CropRequest) -> str:
+        params = self._stage2_params()
+        identity = {"tau_corr": params.tau_corr, "mask_threshold": params.mask_threshold,
+                    "max_matches_per_pixel": params.max_matches_per_pixel, "match_seed": params.seed,
+                    "obj_id": int(request.obj_id), "model_sha256": self._model_sha256[request.obj_id],
+                    "model_points": self.model_points, "points_seed": self.seed}
+        digest = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+        return f"{self._crop_key(request)}_{digest}"
+
+    def stage2(self, request: CropRequest, stage1: Stage1Output, points: PointSet) -> tuple[Correspondences, bool]:
+        """(the crop's correspondences, whether they came from the cache)."""
+        path = self.cache_dir / "matches" / f"{self._matches_key(request)}.npz" if self.cache_dir else None
+        if path is not None and path.exists():
+            try:
+                with np.load(path) as stored:
+                    row, point = stored["row"], stored["point"]
+                    mask_pixel, normaliser = stored["mask_pixel"], stored["log_normaliser"]
+                if (len(row) == len(point) and len(mask_pixel) == len(normaliser)
+                        and (len(row) == 0 or (row.max() < len(mask_pixel) and point.max() < len(points)))):
+                    return Correspondences.from_arrays(row, point, mask_pixel, normaliser, stage1.width), True
+            except (OSError, KeyError, ValueError):
+                pass  # an unreadable entry is recomputed and replaced
+        matches = find_correspondences(stage1, points, self._stage2_params())
+        if path is not None:
+            row = np.searchsorted(matches.mask_pixel, matches.pixel)
+            small = np.uint16 if max(len(matches.mask_pixel), len(points)) <= 65536 else np.int32
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, row=row.astype(small), point=matches.point.astype(small),
+                     mask_pixel=matches.mask_pixel.astype(np.int32), log_normaliser=matches.log_normaliser)
+            tmp.replace(path)
+        return matches, False
+
+    def _infer(self, stage1: Stage1Output, points: PointSet, matches: Correspondences):
+        return infer(stage1, points, self.params, matches=matches)
 
     def predict(self, request: CropRequest) -> PosePrediction:
         if request.image.ndim == 2:
@@ -147,9 +198,14 @@ class Corr2Distrib:
         points = self.point_set(request.obj_id)
         stage1, cached = self.stage1(request, camera)
         network = time.perf_counter() - clock
-        result = self._infer(stage1, points)
+        clock = time.perf_counter()
+        matches, matches_cached = self.stage2(request, stage1, points)
+        correspondences = time.perf_counter() - clock
+        result = self._infer(stage1, points, matches)
         R, t = camera.pose_to_image(result.R, result.t)
-        timing = {("stage1_cached" if cached else "network"): network, **result.timing}
+        timing = {("stage1_cached" if cached else "network"): network,
+                  ("correspondences_cached" if matches_cached else "correspondences"): correspondences,
+                  **result.timing}
         return PosePrediction(R=R, t=t, scores=result.scores, weights=None, timing=timing)
 
 
@@ -157,9 +213,12 @@ class Corr2Distrib:
 class Corr2DistribSingle(Corr2Distrib):
     """The single-pose baseline on Corr2Distrib's network (:func:`inference.infer_single`): one
     PnP-RANSAC over the argmax correspondences of all mask pixels. Same parameters and stage-1
-    cache as ``corr2distrib`` (k, τ_dens and τ_score are unused)."""
+    caches as ``corr2distrib`` (k, τ_dens and τ_score are unused; its stage 2 is τ_corr = 1)."""
 
     name = "corr2distrib-single"
 
-    def _infer(self, stage1: Stage1Output, points: PointSet):
-        return infer_single(stage1, points, self.params)
+    def _stage2_params(self) -> InferenceParams:
+        return single_pose_params(self.params)
+
+    def _infer(self, stage1: Stage1Output, points: PointSet, matches: Correspondences):
+        return infer_single(stage1, points, self.params, matches=matches)

@@ -36,7 +36,8 @@ from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.geometry.surface import sample_surface
 from bopdist_eval.io import DataFileError, atomic_path, atomic_write_text
 from methods.corr2distrib.data import CropParams, CropSet, prepare_crops
-from methods.corr2distrib.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build_networks, load_checkpoint
+from methods.corr2distrib.model import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build_networks, file_sha256,
+                                        load_checkpoint)
 from methods.corr2distrib.networks import frames_from_output, parameter_count
 
 
@@ -48,7 +49,9 @@ class TrainConfig:
     inference; steps x batch_size crops; AdamW with lr (keys: lr x key_lr_scale), linear warm-up then
     cosine decay; siren_omega0: ω0 of the keys' sine layers (siren_first_omega0: of the first one,
     None: the same); min_channels: the fewest channels of the UNet's decoder levels and
-    full-resolution layer (networks.QueryNetwork; 0: the skips' widths)."""
+    full-resolution layer (networks.QueryNetwork; 0: the skips' widths); init: a checkpoint
+    (model.pt or last.pt) of the same networks that this run starts from instead of a random
+    initialisation, with a schedule of its own (a continued run; its sha256 goes in the config)."""
 
     preset: str = "cpu"
     crop_size: int = 96
@@ -74,6 +77,7 @@ class TrainConfig:
     threads: int = 1
     checkpoint_every: int = 250
     seed: int = 0
+    init: str | None = None
 
 
 PRESETS = {
@@ -205,6 +209,23 @@ def surface_samples(dataset: BopDataset, obj_ids: list[int], count: int = 20000,
     return out
 
 
+# What must agree between a run and the checkpoint it starts from (TrainConfig.init).
+NETWORK_FIELDS = ("crop_size", "padding", "width", "min_channels", "descriptor_dim", "frame_repr", "siren_width",
+                  "siren_layers", "siren_omega0", "siren_first_omega0", "obj_ids", "centres", "radii")
+
+
+def load_init(path, full_config: dict) -> dict:
+    """The checkpoint a run starts from (TrainConfig.init), checked against the run's networks."""
+    checkpoint = load_checkpoint(path)
+    saved = checkpoint["config"]
+    changed = [k for k in NETWORK_FIELDS if saved.get(k) != full_config.get(k)]
+    if changed:
+        raise DataFileError(f"{path}: init checkpoint of other networks ({', '.join(changed)} differ: "
+                            + "; ".join(f"{k} {saved.get(k)!r} there, {full_config.get(k)!r} here" for k in changed)
+                            + ")")
+    return checkpoint
+
+
 def learning_rate(config: TrainConfig, step: int) -> float:
     if step < config.warmup_steps:
         return config.lr * (step + 1) / config.warmup_steps
@@ -267,6 +288,8 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
     full_config = {**asdict(config), "obj_ids": obj_ids, "centres": centres, "radii": radii,
                    "dataset": dataset.name, "split": dataset.split, "models": str(dataset.models_dir),
                    "crops": int(len(crops))}
+    if config.init is not None:
+        full_config["init_sha256"] = file_sha256(config.init) if Path(config.init).exists() else None
     torch.manual_seed(config.seed)
     query, keys = build_networks(full_config)
     parameters = list(query.parameters()) + list(keys.parameters())
@@ -280,17 +303,26 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
     last = out_dir / "last.pt"
     if last.exists():
         checkpoint = load_checkpoint(last)
-        saved = {k: v for k, v in checkpoint["config"].items() if k not in ("crops", "models")}
-        wanted = {k: v for k, v in full_config.items() if k not in ("crops", "models")}
-        if saved != wanted:
-            changed = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+        # A resumed run no longer needs its init checkpoint (None: that file is gone; the saved hash stands).
+        ignored = ("crops", "models") + (("init_sha256",) if full_config.get("init_sha256", "") is None else ())
+        saved = {k: v for k, v in checkpoint["config"].items() if k not in ignored}
+        wanted = {k: v for k, v in full_config.items() if k not in ignored}
+        # A field added since the run was saved reads as None (its default) there.
+        changed = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+        if changed:
             raise DataFileError(f"{last}: a run with another configuration ({', '.join(changed)} differ); "
                                 "use another --out or remove it")
+        if "init_sha256" in ignored:
+            full_config["init_sha256"] = checkpoint["config"].get("init_sha256")
         query.load_state_dict(checkpoint["query"])
         keys.load_state_dict(checkpoint["keys"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         step = int(checkpoint["step"])
         history = [list(row) for row in checkpoint["history"]]
+    elif config.init is not None:
+        start = load_init(config.init, full_config)
+        query.load_state_dict(start["query"])
+        keys.load_state_dict(start["keys"])
     surfaces = surface_samples(dataset, obj_ids, seed=config.seed)
     query.train()
     keys.train()

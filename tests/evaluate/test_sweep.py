@@ -47,6 +47,10 @@ def test_sweep_reuses_stage1_and_executors_agree(trained, test_split, tmp_path):
     assert "network" in serial[0]["stages_per_crop"]
     for row in serial[1:]:  # the network ran once per crop, for the first configuration
         assert "stage1_cached" in row["stages_per_crop"] and "network" not in row["stages_per_crop"]
+    # Stage 2 is reused where only k changed, and recomputed for the other τ_corr.
+    assert "correspondences_cached" in serial[1]["stages_per_crop"]
+    assert "correspondences" not in serial[1]["stages_per_crop"]
+    assert "correspondences" in serial[2]["stages_per_crop"]
     for row in serial:
         assert (tmp_path / "serial" / row["name"] / "predictions.csv").exists()
     pooled = run_sweep("corr2distrib", _params(trained, tmp_path / "cache"), test_split, tmp_path / "pool",

@@ -160,7 +160,7 @@ def test_tau_corr_selection_matches_brute_force():
     query = (rng.normal(size=(40, 4)) * 1.5).astype(np.float32)
     keys = (rng.normal(size=(60, 4)) * 1.5).astype(np.float32)
     for tau_corr in (0.3, 0.65, 0.9):
-        row, point, log_probability = select_correspondences(query, keys, tau_corr, chunk_pixels=7)
+        row, point, normaliser = select_correspondences(query, keys, tau_corr, chunk_pixels=7)
         expected = set()
         for i in range(len(query)):
             logits = keys.astype(np.float64) @ query[i].astype(np.float64)
@@ -170,9 +170,8 @@ def test_tau_corr_selection_matches_brute_force():
         assert set(zip(row.tolist(), point.tolist())) == expected
         assert len(expected) > len(query) or tau_corr == 0.9  # more than the argmax at low τ_corr
     logits = query.astype(np.float64) @ keys.T.astype(np.float64)
-    reference = logits - logits.max(1, keepdims=True)
-    reference -= np.log(np.exp(reference).sum(1, keepdims=True))
-    np.testing.assert_allclose(log_probability, reference, atol=1e-4)
+    best = logits.max(1)
+    np.testing.assert_allclose(normaliser, best + np.log(np.exp(logits - best[:, None]).sum(1)), atol=1e-4)
 
 
 def test_hypotheses_compose_pixel_and_point_frames(asymmetric_crop):

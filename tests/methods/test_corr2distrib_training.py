@@ -93,3 +93,41 @@ def test_train_command_trains_resumes_and_installs(tiny_synth_root, tmp_path, ca
     assert main(["train", "corr2distrib", "--dataset", "synth", "--bop-path", str(tiny_synth_root), "--quiet",
                  "--out", str(tmp_path / "run"), "--param", "widht=1"]) == 2
     assert "unknown training parameter 'widht'" in capsys.readouterr().err
+
+
+def test_a_run_can_start_from_a_checkpoint_of_the_same_networks(trained, train_split, tmp_path):
+    out, model = trained
+    start = load_checkpoint(model)
+    config = preset_config("cpu", **{**TINY, "steps": 2, "seed": 1, "init": str(model)})
+    # With no step taken the weights are the init checkpoint's, and the run records which file it was.
+    first = load_checkpoint(train(train_split, tmp_path / "continued", config, progress=False,
+                                  max_steps=0).parent / "last.pt")
+    for part in ("query", "keys"):
+        for name, tensor in start[part].items():
+            assert torch.equal(tensor, first[part][name]), name
+    assert first["config"]["init"] == str(model) and len(first["config"]["init_sha256"]) == 64
+    finished = load_checkpoint(train(train_split, tmp_path / "continued", config, progress=False))
+    assert finished["step"] == 2 and finished["config"]["init_sha256"] == first["config"]["init_sha256"]
+    assert any(not torch.equal(tensor, finished["query"][name]) for name, tensor in start["query"].items())
+
+
+def test_a_run_resumes_without_its_init_checkpoint(trained, train_split, tmp_path):
+    out, model = trained
+    init = tmp_path / "init.pt"
+    init.write_bytes(model.read_bytes())
+    config = preset_config("cpu", **{**TINY, "steps": 2, "init": str(init)})
+    train(train_split, tmp_path / "run", config, progress=False, max_steps=1, crops_dir=out / "crops")
+    recorded = load_checkpoint(tmp_path / "run" / "last.pt")["config"]["init_sha256"]
+    init.unlink()
+    finished = load_checkpoint(train(train_split, tmp_path / "run", config, progress=False, crops_dir=out / "crops"))
+    assert finished["step"] == 2 and finished["config"]["init_sha256"] == recorded
+    # A fresh run needs it, and says so.
+    with pytest.raises(DataFileError, match="init.pt: checkpoint not found"):
+        train(train_split, tmp_path / "fresh", config, progress=False, crops_dir=out / "crops")
+
+
+def test_an_init_checkpoint_of_other_networks_is_refused(trained, train_split, tmp_path):
+    out, model = trained
+    config = preset_config("cpu", **{**TINY, "width": 0.25, "init": str(model)})
+    with pytest.raises(DataFileError, match=r"init checkpoint of other networks \(width differ: width 0.125 there"):
+        train(train_split, tmp_path / "run", config, progress=False, crops_dir=out / "crops")
