@@ -339,6 +339,7 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
         write_loss_csv(history, out_dir / "losses.csv")
         write_loss_plot(history, out_dir / "losses.png")
 
+    first_step = step
     end = config.steps if max_steps is None else min(config.steps, step + max_steps)
     bar = tqdm(total=config.steps, initial=step, desc="training corr2distrib", disable=not progress)
     started = time.perf_counter()
@@ -365,7 +366,8 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
     query.eval()
     keys.eval()
     model_path = out_dir / "model.pt"
-    if step >= config.steps:
+    # A finished run's model.pt is left as it is (a run started from it records its sha256).
+    if step >= config.steps and (step > first_step or not model_path.exists()):
         _save(model_path, payload(False))
     elapsed = time.perf_counter() - started
     summary = (f"steps {step}/{config.steps}, {elapsed:.0f} s this call, query {parameter_count(query):,} + keys "

@@ -89,7 +89,9 @@ def test_train_command_trains_resumes_and_installs(tiny_synth_root, tmp_path, ca
     assert "steps 4/4" in capsys.readouterr().out
     installed = load_checkpoint(tmp_path / "weights" / "model.pt")
     assert installed["step"] == 4 and installed["config"]["width"] == 0.125
-    assert main(command) == 0  # finished: nothing left to do, same model
+    written = (tmp_path / "run" / "model.pt").read_bytes()
+    assert main(command) == 0  # finished: nothing left to do, the same model.pt byte for byte
+    assert (tmp_path / "run" / "model.pt").read_bytes() == written
     assert main(["train", "corr2distrib", "--dataset", "synth", "--bop-path", str(tiny_synth_root), "--quiet",
                  "--out", str(tmp_path / "run"), "--param", "widht=1"]) == 2
     assert "unknown training parameter 'widht'" in capsys.readouterr().err
