@@ -52,7 +52,8 @@ class Corr2Distrib:
     Parameters (``--param``): weights (checkpoint path), k, tau_corr, tau_dens, tau_score and the
     other :class:`InferenceParams` fields, model_points (|P|; default: the checkpoint's),
     models (folder of the obj_XXXXXX.ply models P is sampled from; default: the training models),
-    cache_dir (stage-1 cache; "" for none), threads (torch and OpenCV threads).
+    cache_dir (stage-1 and stage-2 caches; "" for none), threads (torch, OpenCV and numpy's BLAS
+    threads of this process).
     """
 
     name = "corr2distrib"
@@ -82,6 +83,12 @@ class Corr2Distrib:
                                 "or pass --param weights=PATH)")
         self.threads = int(threads)
         torch.set_num_threads(self.threads)
+        # numpy's BLAS too (the matching's matmuls). Measured on a crop-sized matching (2000 pixels x
+        # 3000 points) on this 2-core machine: 51 vs 51 ms with 2 vs 1 OpenBLAS threads when idle,
+        # 106 vs 50 ms while another process ran (a sweep's second worker, a training).
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=self.threads, user_api="blas")
         try:
             import cv2
 
