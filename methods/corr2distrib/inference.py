@@ -224,7 +224,7 @@ class Correspondences:
     """Stage 2 output. pixel (C,) int64 flat pixel index (row * W + column); uv (C, 2) float64
     pixel coordinates (column, row); point (C,) int64 model point index. The correspondences are
     ordered by pixel (row-major), then by point index. mask_pixel (M,) int64 flat indices of the
-    mask pixels; log_normaliser (M,) float32 logsumexp over the model points of the logits at each
+    mask pixels, row (C,) int64 each correspondence's index into them; log_normaliser (M,) float32 logsumexp over the model points of the logits at each
     mask pixel, so log p(X|x) = ψ_d(x)·φ_d(X) - log_normaliser (scoring recomputes the few logits
     it needs instead of keeping the (M, N) matrix: 40 MB at 2000 pixels x 5000 points)."""
 
@@ -232,6 +232,7 @@ class Correspondences:
     uv: np.ndarray
     point: np.ndarray
     mask_pixel: np.ndarray
+    row: np.ndarray
     log_normaliser: np.ndarray
 
     @classmethod
@@ -239,9 +240,10 @@ class Correspondences:
                     width: int) -> "Correspondences":
         """From the matches as (row into mask_pixel, point) pairs (what the method's cache stores)."""
         mask_pixel = np.asarray(mask_pixel, dtype=np.int64)
-        pixel = mask_pixel[np.asarray(row, dtype=np.int64)]
+        row = np.asarray(row, dtype=np.int64)
+        pixel = mask_pixel[row]
         uv = np.stack([pixel % width, pixel // width], axis=1).astype(np.float64)
-        return cls(pixel=pixel, uv=uv, point=np.asarray(point, dtype=np.int64), mask_pixel=mask_pixel,
+        return cls(pixel=pixel, uv=uv, point=np.asarray(point, dtype=np.int64), mask_pixel=mask_pixel, row=row,
                    log_normaliser=np.asarray(log_normaliser, dtype=np.float32))
 
 

@@ -185,11 +185,10 @@ class Corr2Distrib:
                 pass  # an unreadable entry is recomputed and replaced
         matches = find_correspondences(stage1, points, self._stage2_params())
         if path is not None:
-            row = np.searchsorted(matches.mask_pixel, matches.pixel)
             small = np.uint16 if max(len(matches.mask_pixel), len(points)) <= 65536 else np.int32
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-            np.savez(tmp, row=row.astype(small), point=matches.point.astype(small),
+            np.savez(tmp, row=matches.row.astype(small), point=matches.point.astype(small),
                      mask_pixel=matches.mask_pixel.astype(np.int32), log_normaliser=matches.log_normaliser)
             tmp.replace(path)
         return matches, False
