@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench score data data-test eval ablation train eval-tless clean
+.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train eval-tless clean
 
 install: system-packages $(VENV)/.installed
 
@@ -59,6 +59,12 @@ bench: install
 	$(PY) bench/bench_score_slice.py
 	$(PY) bench/bench_distribution.py
 
+# Corr2Distrib on the synthetic test split (GT crops, BOP-Distrib GT): quality per object and time per
+# stage against its single-pose baseline, then against its stage-1 oracles (which output limits it).
+bench-corr2distrib: data-test
+	$(PY) bench/bench_corr2distrib.py --bop-path $(DATA_ROOT)
+	$(PY) bench/bench_corr2distrib_oracle.py --bop-path $(DATA_ROOT)
+
 # Score the real T-LESS slice submissions (../shared) and print the leaderboard.
 score: install
 	$(VENV)/bin/bopdist score $(RESULTS) --bop-path $(BOP_PATH) --lenient --out results/slice-bop19
@@ -93,14 +99,19 @@ ablation: data-test
 
 # Reproduce the bundled Corr2Distrib weights: the `cpu` preset on the synthetic training split
 # (5,000 steps, about an hour and a quarter on one core), then 9,000 more steps started from it with a
-# schedule of their own (lr 3e-3, another seed, 2 threads: about an hour and a half). Resumable:
-# rerun to continue; a finished stage is skipped.
+# schedule of their own (lr 3e-3, another seed, 2 threads: about an hour and a half), then 4,000 steps
+# with the smoothness term on the keys' local frames (frame_smooth_weight; lr 2e-3, seed 2, one
+# thread: about 70 min). Resumable: rerun to continue; a finished stage is skipped.
 TRAIN_RUN := results/train/corr2distrib_synth_cpu
 train: data
 	$(VENV)/bin/bopdist train corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu --out $(TRAIN_RUN)
 	$(VENV)/bin/bopdist train corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
 		--param init=$(TRAIN_RUN)/model.pt --param steps=9000 --param lr=3e-3 --param seed=1 --param threads=2 \
-		--out $(TRAIN_RUN)_cont --install methods/corr2distrib/weights/synth-cpu.pt
+		--out $(TRAIN_RUN)_cont
+	$(VENV)/bin/bopdist train corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
+		--param init=$(TRAIN_RUN)_cont/model.pt --param steps=4000 --param lr=2e-3 --param seed=2 --param threads=1 \
+		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 \
+		--out $(TRAIN_RUN)_smooth --install methods/corr2distrib/weights/synth-cpu.pt
 
 # Real images: the `cpu` preset trained on synthetic renders of the T-LESS CAD models of scene 1
 # (objects 2, 25, 29, 30), evaluated with GT crops on the 50 real test images of ../shared under

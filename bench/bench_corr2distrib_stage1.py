@@ -9,11 +9,18 @@ outside any training run's), with the network in eval mode:
   global symmetries (models_info, or ``--found-symmetries``; a match on a symmetric copy is
   correct) — in mm and as a fraction of the diameter, median and share within 10 % of the diameter;
 - frame error: the geodesic angle between the pixel's rotation ψ_LF(x)·φ_LF(h(x)) and the GT
-  rotation (what the training's frame loss measures), median and share within 20°.
+  rotation (what the training's frame loss measures), median and share within 20°;
+- frame scatter: the geodesic angle between the pixel's rotation and the crop's mean rotation (the
+  chordal mean of its pixels' rotations), median. The density filter bins these rotations, so the
+  scatter is what spreads a mode over cells; the rest of the error (a bias shared by the crop's
+  pixels) only moves the mode, and the PnP of its group does not use the frames;
+- key frame turn: the median geodesic angle between the keys' frames φ_LF(X), φ_LF(Y) at surface
+  points 4-6 mm apart: how far the hypothesis of a match a few mm off the true point turns, even
+  with perfect query frames.
 
 These are the numbers behind "the masks are learned, the descriptors are not" and tell recipes
 apart long before a full evaluation would. Last line: ``BENCH stage1 iou=.. match_median_mm=..
-match_within_10pct=.. frame_median_deg=..``.
+match_within_10pct=.. frame_median_deg=.. frame_scatter_deg=.. key_turn_5mm_deg=..``.
 """
 
 from __future__ import annotations
@@ -42,6 +49,28 @@ from methods.corr2distrib.data import load_crops  # noqa: E402
 from methods.corr2distrib.model import build_networks, load_checkpoint  # noqa: E402
 from methods.corr2distrib.networks import frames_from_output  # noqa: E402
 from methods.corr2distrib.train import TrainConfig, geodesic_angle, make_batch, surface_samples  # noqa: E402
+
+
+def chordal_mean(rotations: np.ndarray) -> np.ndarray:
+    """The rotation nearest (Frobenius) to the mean of rotations (n, 3, 3)."""
+    u, _, vt = np.linalg.svd(rotations.mean(0))
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
+
+def key_frame_turn(keys, obj_id: int, surface: np.ndarray, frame_repr: str, low: float = 4.0,
+                   high: float = 6.0) -> float:
+    """Median angle (deg) between the key frames of surface points (n, 3) mm low..high mm apart."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(surface).query_pairs(high, output_type="ndarray")
+    distance = np.linalg.norm(surface[pairs[:, 0]] - surface[pairs[:, 1]], axis=1)
+    pairs = pairs[distance >= low]
+    if len(pairs) == 0:
+        return float("nan")
+    _, channels = keys(obj_id, torch.from_numpy(surface.astype(np.float32)))
+    frames = frames_from_output(channels, frame_repr)
+    angle = geodesic_angle(frames[pairs[:, 0]], frames[pairs[:, 1]])
+    return float(np.degrees(np.median(angle.numpy())))
 
 
 def main() -> int:
@@ -97,20 +126,31 @@ def main() -> int:
                 rotations = (frames_from_output(frame_channels[i][:, v, u].T, config.frame_repr)
                              @ frames_from_output(key_frames, config.frame_repr))
                 angle = np.degrees(geodesic_angle(rotations, batch.R[i].expand_as(rotations)).numpy())
+                mean = torch.from_numpy(chordal_mean(rotations.numpy().astype(np.float64))).float()
+                scatter = np.degrees(geodesic_angle(rotations, mean.expand_as(rotations)).numpy())
                 diameter = float(info[obj_id]["diameter"])
                 rows.append({"obj": obj_id, "iou": iou, "match_mm": np.median(error),
                              "within_10pct": np.mean(error < 0.1 * diameter), "match_rel": np.median(error) / diameter,
-                             "frame_deg": np.median(angle), "frame_within_20": np.mean(angle < 20)})
+                             "frame_deg": np.median(angle), "frame_within_20": np.mean(angle < 20),
+                             "scatter_deg": np.median(scatter)})
     table = pd.DataFrame(rows)
+    turns = {}
+    with torch.no_grad():
+        for obj_id in full["obj_ids"]:
+            turns[obj_id] = key_frame_turn(keys, obj_id, surfaces[obj_id], config.frame_repr)
     per_object = table.groupby("obj").agg(crops=("iou", "size"), iou=("iou", "mean"), match_mm=("match_mm", "median"),
                                           match_rel=("match_rel", "median"), within_10pct=("within_10pct", "mean"),
                                           frame_deg=("frame_deg", "median"),
-                                          frame_within_20=("frame_within_20", "mean"))
+                                          frame_within_20=("frame_within_20", "mean"),
+                                          scatter_deg=("scatter_deg", "median"))
+    per_object["key_turn_5mm"] = pd.Series(turns)
     print(f"{args.weights}: step {checkpoint.get('step')}, {len(table)} crops of {args.crops}")
     print("per object (match error: smallest over the global symmetries; medians per crop):")
     print(per_object.to_string(float_format=lambda value: f"{value:.3f}"))
     print(f"BENCH stage1 iou={table['iou'].mean():.3f} match_median_mm={table['match_mm'].median():.1f} "
-          f"match_within_10pct={table['within_10pct'].mean():.3f} frame_median_deg={table['frame_deg'].median():.1f}")
+          f"match_within_10pct={table['within_10pct'].mean():.3f} frame_median_deg={table['frame_deg'].median():.1f} "
+          f"frame_scatter_deg={table['scatter_deg'].median():.1f} "
+          f"key_turn_5mm_deg={np.median(list(turns.values())):.1f}")
     return 0
 
 

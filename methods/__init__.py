@@ -19,6 +19,7 @@ _REGISTRY: dict[str, Callable] = {}
 ADAPTER_MODULES = {
     "corr2distrib": "methods.corr2distrib.method",
     "corr2distrib-single": "methods.corr2distrib.method",
+    "corr2distrib-oracle": "methods.corr2distrib.oracle",
     "gt-oracle": "methods.baselines.gt",
     "gt-single": "methods.baselines.gt",
     "symmetry-prior": "methods.baselines.bop_csv",

@@ -51,7 +51,14 @@ class TrainConfig:
     None: the same); min_channels: the fewest channels of the UNet's decoder levels and
     full-resolution layer (networks.QueryNetwork; 0: the skips' widths); init: a checkpoint
     (model.pt or last.pt) of the same networks that this run starts from instead of a random
-    initialisation, with a schedule of its own (a continued run; its sha256 goes in the config)."""
+    initialisation, with a schedule of its own (a continued run; its sha256 goes in the config);
+    frame_smooth_weight / frame_smooth_mm: a smoothness term on the keys' local frames,
+    weight x mean geodesic angle between φ_LF(X) and φ_LF(X + δ) over the positives X, δ isotropic
+    Gaussian with frame_smooth_mm per axis (0: off, the paper's losses). Why: a hypothesis
+    ψ_LF(x)·φ_LF(X) of a match X a few mm from the true point is only near the pose when φ_LF barely
+    turns over those mm; the SIREN's sine features (ω0 = 30) give a frame field that turns by
+    15-40° over 5 mm (measured on the 14,000-step cpu weights), so the hypotheses of near-miss
+    matches scatter over SO(3)."""
 
     preset: str = "cpu"
     crop_size: int = 96
@@ -78,6 +85,8 @@ class TrainConfig:
     checkpoint_every: int = 250
     seed: int = 0
     init: str | None = None
+    frame_smooth_weight: float = 0.0
+    frame_smooth_mm: float = 5.0
 
 
 PRESETS = {
@@ -122,6 +131,7 @@ class Batch:
     points: list[np.ndarray]   # per crop (P, 3) mm: h(x)
     negatives: list[np.ndarray]  # per crop (Nn, 3) mm
     R: torch.Tensor            # (B, 3, 3) R_{C<-O} in the crop camera
+    offsets: list[np.ndarray] | None = None  # per crop (P, 3) mm: δ of the frame smoothness term
 
 
 def make_batch(crops: CropSet, surfaces: dict[int, np.ndarray], config: TrainConfig, step: int) -> Batch:
@@ -151,10 +161,15 @@ def make_batch(crops: CropSet, surfaces: dict[int, np.ndarray], config: TrainCon
         negatives.append(surface[rng.integers(0, len(surface), config.negatives)])
         obj_ids.append(obj_id)
         rotations.append(_rotation_z(turns) @ crops.records["R"][i])
+    offsets = None
+    if config.frame_smooth_weight:
+        # A generator of their own: the batches of a run without the term stay as they were.
+        offset_rng = np.random.default_rng([config.seed, step, 1])
+        offsets = [offset_rng.normal(0.0, config.frame_smooth_mm, (len(p), 3)) for p in points]
     return Batch(torch.from_numpy(np.stack(images).astype(np.float32)),
                  torch.from_numpy(np.stack(visible).astype(np.float32)),
                  torch.from_numpy(np.stack(amodal).astype(np.float32)), obj_ids, pixels, points, negatives,
-                 torch.from_numpy(np.stack(rotations).astype(np.float32)))
+                 torch.from_numpy(np.stack(rotations).astype(np.float32)), offsets)
 
 
 # Losses ---------------------------------------------------------------------------------------
@@ -168,7 +183,7 @@ def losses(query, keys, batch: Batch, config: TrainConfig) -> dict[str, torch.Te
     mask_logits, descriptors, frame_channels = query(batch.images)
     mask_loss = (F.binary_cross_entropy_with_logits(mask_logits[:, 0], batch.visible)
                  + F.binary_cross_entropy_with_logits(mask_logits[:, 1], batch.amodal))
-    nce, frame = [], []
+    nce, frame, smooth = [], [], []
     for b, obj_id in enumerate(batch.obj_ids):
         v, u = torch.from_numpy(batch.pixels[b][:, 0]), torch.from_numpy(batch.pixels[b][:, 1])
         query_desc = descriptors[b][:, v, u].T                      # (P, E)
@@ -183,10 +198,18 @@ def losses(query, keys, batch: Batch, config: TrainConfig) -> dict[str, torch.Te
         key_frames = frames_from_output(key_frame_channels[:P], config.frame_repr)
         predicted = query_frames @ key_frames
         frame.append(geodesic_angle(predicted, batch.R[b].expand_as(predicted)).mean())
+        if config.frame_smooth_weight:
+            moved = torch.from_numpy((batch.points[b] + batch.offsets[b]).astype(np.float32))
+            moved_frames = frames_from_output(keys(obj_id, moved)[1], config.frame_repr)
+            smooth.append(geodesic_angle(key_frames, moved_frames).mean())
     nce_loss = torch.stack(nce).mean()
     frame_loss = torch.stack(frame).mean()
     total = mask_loss + nce_loss + config.frame_weight * frame_loss
-    return {"total": total, "mask": mask_loss, "nce": nce_loss, "frame": frame_loss}
+    out = {"total": total, "mask": mask_loss, "nce": nce_loss, "frame": frame_loss}
+    if smooth:
+        out["frame_smooth"] = torch.stack(smooth).mean()
+        out["total"] = total + config.frame_smooth_weight * out["frame_smooth"]
+    return out
 
 
 # Training -------------------------------------------------------------------------------------
@@ -307,8 +330,10 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
         ignored = ("crops", "models") + (("init_sha256",) if full_config.get("init_sha256", "") is None else ())
         saved = {k: v for k, v in checkpoint["config"].items() if k not in ignored}
         wanted = {k: v for k, v in full_config.items() if k not in ignored}
-        # A field added since the run was saved reads as None (its default) there.
-        changed = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+        # A field added since the run was saved reads as its default there.
+        defaults = {f.name: f.default for f in fields(TrainConfig)}
+        changed = sorted(k for k in set(saved) | set(wanted)
+                         if saved.get(k, defaults.get(k)) != wanted.get(k, defaults.get(k)))
         if changed:
             raise DataFileError(f"{last}: a run with another configuration ({', '.join(changed)} differ); "
                                 "use another --out or remove it")
@@ -356,8 +381,10 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
         step += 1
         bar.update(1)
         if step % 10 == 0:
+            extra = ({"key_turn": f"{math.degrees(float(terms['frame_smooth'])):.1f}°"}
+                     if "frame_smooth" in terms else {})
             bar.set_postfix(loss=f"{history[-1][1]:.3f}", nce=f"{history[-1][3]:.3f}",
-                            frame=f"{math.degrees(history[-1][4]):.1f}°")
+                            frame=f"{math.degrees(history[-1][4]):.1f}°", **extra)
         if step % config.checkpoint_every == 0 or step == end:
             save_all()
     bar.close()

@@ -133,3 +133,53 @@ def test_an_init_checkpoint_of_other_networks_is_refused(trained, train_split, t
     config = preset_config("cpu", **{**TINY, "width": 0.25, "init": str(model)})
     with pytest.raises(DataFileError, match=r"init checkpoint of other networks \(width differ: width 0.125 there"):
         train(train_split, tmp_path / "run", config, progress=False, crops_dir=out / "crops")
+
+
+def test_frame_smoothness_term_is_the_key_frames_turn_and_leaves_other_runs_alone(trained, train_split):
+    from methods.corr2distrib.data import load_crops
+    from methods.corr2distrib.model import build_networks
+    from methods.corr2distrib.networks import frames_from_output
+    from methods.corr2distrib.train import geodesic_angle, losses, make_batch, surface_samples
+
+    out, model = trained
+    checkpoint = load_checkpoint(model)
+    query, keys = build_networks(checkpoint["config"])
+    query.load_state_dict(checkpoint["query"])
+    keys.load_state_dict(checkpoint["keys"])
+    crops = load_crops(out / "crops")
+    obj_ids = checkpoint["config"]["obj_ids"]
+    surfaces = surface_samples(train_split, obj_ids, count=500)
+    plain = preset_config("cpu", **TINY)
+    smooth = preset_config("cpu", **{**TINY, "frame_smooth_weight": 0.5, "frame_smooth_mm": 3.0})
+    a, b = make_batch(crops, surfaces, plain, 7), make_batch(crops, surfaces, smooth, 7)
+    # The term draws from a generator of its own: the batch is the plain run's, plus the offsets.
+    assert a.offsets is None and torch.equal(a.images, b.images)
+    assert all(np.array_equal(p, q) for p, q in zip(a.points, b.points))
+    offsets = np.concatenate(b.offsets)
+    assert offsets.shape == (sum(len(p) for p in b.points), 3) and 2.5 < offsets.std() < 3.5
+    assert all(np.array_equal(p, q) for p, q in zip(b.offsets, make_batch(crops, surfaces, smooth, 7).offsets))
+    with torch.no_grad():
+        terms_a, terms_b = losses(query, keys, a, plain), losses(query, keys, b, smooth)
+        assert "frame_smooth" not in terms_a
+        expected = []
+        for points, moved, obj_id in zip(b.points, b.offsets, b.obj_ids):
+            frames = [frames_from_output(keys(obj_id, torch.from_numpy(x.astype(np.float32)))[1], plain.frame_repr)
+                      for x in (points, points + moved)]
+            expected.append(geodesic_angle(*frames).mean())
+    torch.testing.assert_close(terms_b["frame_smooth"], torch.stack(expected).mean())
+    torch.testing.assert_close(terms_b["total"], terms_a["total"] + 0.5 * terms_b["frame_smooth"])
+
+
+def test_a_run_saved_before_a_field_existed_resumes_with_its_default(trained, train_split, tmp_path):
+    out, model = trained
+    run = tmp_path / "old"
+    config = preset_config("cpu", **{**TINY, "steps": 3})
+    train(train_split, run, config, progress=False, max_steps=1, crops_dir=out / "crops")
+    checkpoint = load_checkpoint(run / "last.pt")
+    for name in ("frame_smooth_weight", "frame_smooth_mm"):  # as a checkpoint written before these fields
+        del checkpoint["config"][name]
+    torch.save(checkpoint, run / "last.pt")
+    assert load_checkpoint(train(train_split, run, config, progress=False, crops_dir=out / "crops"))["step"] == 3
+    with pytest.raises(DataFileError, match="frame_smooth_weight differ"):
+        train(train_split, run, preset_config("cpu", **{**TINY, "steps": 3, "frame_smooth_weight": 1.0}),
+              progress=False, crops_dir=out / "crops")
