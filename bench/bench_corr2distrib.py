@@ -83,12 +83,7 @@ def main() -> int:
     print(f"{args.dataset}/{args.split}: {runs['corr2distrib'][1].images} images, GT: {runs['corr2distrib'][1].gt}")
     rows = []
     for name, (out, summary) in runs.items():
-        timing = json.loads((out / "timing.json").read_text())
-        rows.append({"method": name, "P_MPD": summary.distrib["mpd"]["P"], "R_MPD": summary.distrib["mpd"]["R"],
-                     "P_MSD": summary.distrib["msd"]["P"], "R_MSD": summary.distrib["msd"]["R"],
-                     "AR_MSPD": summary.single["mspd"]["AR"], "AR_MSSD": summary.single["mssd"]["AR"],
-                     "poses/inst": summary.hypotheses / max(1, summary.distrib["instances"]),
-                     "s/crop": timing["seconds_per_crop"]})
+        rows.append({"method": name, **summary_row(summary, out)})
     print(pd.DataFrame(rows).to_string(index=False, float_format=lambda v: f"{v:.4f}"))
 
     # Per object: GT set sizes from the scores' per-instance table.
@@ -119,6 +114,16 @@ def main() -> int:
           f"AR_MSSD={main_row['AR_MSSD']:.4f} single_AR_MSPD={base_row['AR_MSPD']:.4f} "
           f"single_AR_MSSD={base_row['AR_MSSD']:.4f} s_per_crop={main_row['s/crop']:.3f}")
     return 0
+
+
+def summary_row(summary, out: Path) -> dict:
+    """P/R under both distances, the best pose's AR, poses per instance and time per crop of a run."""
+    timing = json.loads((out / "timing.json").read_text())
+    return {"P_MPD": summary.distrib["mpd"]["P"], "R_MPD": summary.distrib["mpd"]["R"],
+            "P_MSD": summary.distrib["msd"]["P"], "R_MSD": summary.distrib["msd"]["R"],
+            "AR_MSPD": summary.single["mspd"]["AR"], "AR_MSSD": summary.single["mssd"]["AR"],
+            "poses/inst": summary.hypotheses / max(1, summary.distrib["instances"]),
+            "s/crop": timing["seconds_per_crop"]}
 
 
 def _object_ar(single: dict, obj_id) -> float:

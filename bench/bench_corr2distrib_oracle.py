@@ -24,7 +24,6 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -38,6 +37,9 @@ from bopdist_eval.data.datasets import BopDataset  # noqa: E402
 from bopdist_eval.data.results import read_results  # noqa: E402
 from bopdist_eval.evaluate.distribution import score_distribution  # noqa: E402
 from bopdist_eval.evaluate.harness import EvalParams, default_gt_source, method_instance, run_evaluation  # noqa: E402
+
+sys.path.insert(0, str(REPO / "bench"))
+from bench_corr2distrib import summary_row  # noqa: E402
 
 
 def main() -> int:
@@ -70,12 +72,7 @@ def main() -> int:
     for label, (method, run_params) in runs.items():
         out = Path(args.out) / label
         summary = run_evaluation(method_instance(method, run_params), dataset, out, harness, progress=not args.quiet)
-        timing = json.loads((out / "timing.json").read_text())
-        rows.append({"run": label, "P_MPD": summary.distrib["mpd"]["P"], "R_MPD": summary.distrib["mpd"]["R"],
-                     "P_MSD": summary.distrib["msd"]["P"], "R_MSD": summary.distrib["msd"]["R"],
-                     "AR_MSPD": summary.single["mspd"]["AR"], "AR_MSSD": summary.single["mssd"]["AR"],
-                     "poses/inst": summary.hypotheses / max(1, summary.distrib["instances"]),
-                     "s/crop": timing["seconds_per_crop"]})
+        rows.append({"run": label, **summary_row(summary, out)})
         instances = score_distribution(read_results(out / "predictions.csv", strict=False), dataset, gt_source,
                                        harness.distribution).per_instance()
         per_object[label] = instances.groupby("obj_id")["R_MSD"].mean()
