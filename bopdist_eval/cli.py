@@ -15,7 +15,8 @@ from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import ResultsFileError
 from bopdist_eval.evaluate.bop19 import Bop19Score
 from bopdist_eval.evaluate.gt import GlobalSymmetryGT
-from bopdist_eval.evaluate.runner import (ResultName, compare_gt_sources, expand_results_paths, leaderboard,
+from bopdist_eval.evaluate.harness import CACHE_FOLDER, EVAL_OUTPUTS, check_run_folder
+from bopdist_eval.evaluate.runner import (ResultName, compare_gt_sources, leaderboard, scan_results_paths,
                                         write_outputs)
 from bopdist_eval.cli_common import add_dataset_arguments, open_dataset
 from bopdist_eval.io import DataFileError
@@ -26,7 +27,11 @@ class CommandError(Exception):
 
 
 def _dataset_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("results", nargs="+", help="results CSV file(s) or folder(s) of them")
+    parser.add_argument("results", nargs="+",
+                        help="results CSV file(s) or folder(s) of them (a folder's hidden files and the files a "
+                             "bopdist score run wrote there, listed in its .bopdist-outputs.json, are skipped with "
+                             "a warning); each file is scored against the dataset its name METHOD_DATASET-SPLIT.csv "
+                             "names")
     parser.add_argument("--dataset", default=None,
                         help="dataset name (default: from the file name METHOD_DATASET-SPLIT.csv, else tless)")
     parser.add_argument("--split", default=None, help="split (default: from the file name, else test)")
@@ -40,7 +45,12 @@ def _dataset_arguments(parser: argparse.ArgumentParser) -> None:
     mode.add_argument("--lenient", dest="strict", action="store_false",
                       help="skip malformed rows, report how many")
     parser.add_argument("--out", default=None, type=Path,
-                        help="OUT.json for one file (a CSV is written beside it); a folder for several")
+                        help="OUT.json for one file (its per-object table goes to OUT.csv beside it); a folder for "
+                             "several (<name>.json and <name>.csv each, leaderboard.csv written last, and "
+                             ".bopdist-outputs.json listing them, 'complete': false while a run is writing). Never "
+                             "written over: a results file being scored, or an existing file that a score command "
+                             "did not write; such an --out is refused (exit 2) before anything is scored, and "
+                             "so is a file name that is not .json (e.g. res.csv)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -80,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
         "gt-info", help="render GT masks and scene_gt_info.json from models, GT poses and cameras",
         description="Render mask/, mask_visib/ and scene_gt_info.json as the BOP toolkit defines them "
                     "(visibility from the depth images, or from the other GT objects when there are none). "
-                    "Writes to <dataset>/<split>_gtinfo/ unless --out; complete scenes are skipped.")
+                    "Writes to <dataset>/<split>_gtinfo/ unless --out; complete scenes are skipped. It writes "
+                    "only scene_gt_info.json, mask/ and mask_visib/, and replaces none of a dataset's own files "
+                    "without --overwrite.")
     add_dataset_arguments(gt_info)
     gt_info.add_argument("--out", default=None, type=Path,
                          help="folder of the scene folders (default: <dataset>/<split folder>_gtinfo)")
@@ -107,7 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate = commands.add_parser(
         "eval", help="run a registered method over a dataset's targets and score it (both protocols)",
         description="Run METHOD on one GT crop per target instance, write predictions.csv (distribution CSV), "
-                    "distrib.json, single.json (best pose), config.json and timing.json to --out; resumable.")
+                    "distrib.json, single.json (best pose), config.json, timing.json and cache/ to --out; "
+                    "resumable. An --out where these would write over the --config file or a file a --param "
+                    "names, or where one of these already lies and no eval run's config.json does, is refused "
+                    "(exit 2).")
     evaluate.add_argument("--method", required=True, help="registered method name (package methods/)")
     add_dataset_arguments(evaluate)
     evaluate.add_argument("--out", default=None, type=Path, help="output folder (default: results/<method>_<dataset>)")
@@ -128,7 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="The Corr2Distrib paper's ablation grids over k, tau_corr, tau_dens, tau_score: 'paper' "
                     "(one parameter at a time around the defaults, 14 configurations) or 'full' (their "
                     "product, 320). Each configuration is kept in OUT/<name>/; OUT/sweep.csv and sweep.json "
-                    "collect the metrics. Resumable; the defaults run first and fill the stage-1 cache.")
+                    "collect the metrics. Resumable; the defaults run first and fill the stage-1 cache. An --out "
+                    "where these would write over the --config file or a file a --param names, or over files "
+                    "no sweep or eval run wrote, is refused.")
     sweep.add_argument("--method", required=True, help="registered method name (package methods/)")
     add_dataset_arguments(sweep)
     sweep.add_argument("--grid", default="paper", choices=["paper", "full"], help="grid (default: paper)")
@@ -154,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "and train_pbr (random poses, distractors, backgrounds) splits. Deterministic for a "
                     "seed; rerunning completes an interrupted run.")
     synth.add_argument("--preset", default="default", help="tiny, default or large (default: default)")
-    synth.add_argument("--out", required=True, type=Path, help="BOP_ROOT: the dataset goes to BOP_ROOT/<name>/")
+    synth.add_argument("--out", required=True, type=Path,
+                       help="BOP_ROOT: the dataset goes to BOP_ROOT/<name>/ (which must not hold the --models folder)")
     synth.add_argument("--models", default=None, type=Path,
                        help="a BOP model folder (obj_XXXXXX.ply + models_info.json) instead of the synthetic objects")
     synth.add_argument("--objects", type=int, nargs="+", default=None, metavar="OBJ_ID",
@@ -165,14 +183,6 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
-
-
-def _open_dataset(args, first_path: Path) -> BopDataset:
-    name = ResultName.parse(first_path)
-    dataset = args.dataset or name.dataset or "tless"
-    split = args.split or name.split or "test"
-    opened = open_dataset(args.bop_path, dataset, split, model_type=args.model_type, targets_filename=args.targets)
-    return opened
 
 
 def _print_bop19(score: Bop19Score, per_object: bool) -> None:
@@ -198,7 +208,12 @@ def _run_gt_info(args) -> int:
     from bopdist_eval.render.gt_info import GtInfoParams, write_gt_info
     from bopdist_eval.render.renderer import RendererError
 
+    from bopdist_eval.io import check_output_folder
+    from bopdist_eval.render.gt_info import default_out_root
+
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
+    check_output_folder(args.out if args.out is not None else default_out_root(dataset),
+                        "--out" if args.out is not None else None)
     try:
         summary = write_gt_info(dataset, args.out, scene_ids=args.scenes, im_ids=args.images, overwrite=args.overwrite,
                                 params=GtInfoParams(delta=args.delta, occluders=args.occluders),
@@ -218,6 +233,11 @@ def _run_synth(args) -> int:
         raise CommandError(f"--preset {args.preset}: unknown preset; choose from {', '.join(PRESETS)}")
     if args.objects and args.models is None:
         raise CommandError("--objects selects models of a --models folder")
+    from bopdist_eval.io import check_output_folder, check_outputs
+
+    check_output_folder(args.out)
+    if args.models is not None:  # the models are read: BOP_ROOT/<name>/ must not hold them
+        check_outputs(output_folders=[args.out / args.name], inputs=[args.models], given=args.out)
     try:
         summary = generate_dataset(args.out, args.preset, name=args.name, models_dir=args.models, seed=args.seed,
                                    splits=tuple(args.splits), workers=args.workers, progress=not args.quiet,
@@ -245,15 +265,35 @@ def _harness_roots(args) -> dict:
     return {name: str(getattr(args, name)) if getattr(args, name) else None for name in ("distrib_root", "gt_info_root")}
 
 
+def _parameter_files(parameters: dict) -> list[Path]:
+    """Files and folders a method's parameters name (e.g. bop-csv's results=FILE): inputs of the run."""
+    return [Path(value) for value in parameters.values() if isinstance(value, str) and value and Path(value).exists()]
+
+
+def _check_run_folder(out: Path, args, parameters: dict, files, folders) -> None:
+    """Refuse an eval / sweep --out that cannot be a folder or would write over the --config file or
+    a file a method parameter names (``--out X: would write over FILE (an input of this command)``)."""
+    from bopdist_eval.io import check_output_folder, check_outputs
+
+    option = "--out" if args.out is not None else None
+    check_output_folder(out, option)
+    inputs = ([args.config] if args.config is not None else []) + _parameter_files(parameters)
+    check_outputs([out / name for name in files], inputs, [out / name for name in folders], option=option or "output",
+                  given=out)
+
+
 def _run_eval(args) -> int:
     from bopdist_eval.evaluate.harness import EvalParams, method_instance, run_evaluation
 
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
+    parameters = _method_parameters(args)
+    out = args.out or Path("results") / f"{args.method}_{args.dataset}-{args.split}"
+    _check_run_folder(out, args, parameters, EVAL_OUTPUTS, [CACHE_FOLDER])
+    check_run_folder(out)  # no file of another's replaced (run_evaluation checks it again, for API callers)
     try:
-        method = method_instance(args.method, _method_parameters(args))
+        method = method_instance(args.method, parameters)
     except TypeError as error:
         raise CommandError(f"--method {args.method}: {error}") from None
-    out = args.out or Path("results") / f"{args.method}_{args.dataset}-{args.split}"
     summary = run_evaluation(method, dataset, out, EvalParams(box=args.box, **_harness_roots(args)),
                              progress=not args.quiet)
     print(f"eval: {summary.images} images ({summary.images_cached} from the cache), {summary.hypotheses} hypotheses, "
@@ -287,10 +327,18 @@ def _run_sweep(args) -> int:
     from bopdist_eval.evaluate.harness import EvalParams
     from bopdist_eval.evaluate.sweep import run_sweep
 
+    from bopdist_eval.evaluate.sweep import configuration_name, grid_configurations
+
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
     out = args.out or Path("results") / f"sweep_{args.method}_{args.dataset}-{args.split}_{args.grid}"
+    parameters = _method_parameters(args)
+    names = [configuration_name(config) for config in grid_configurations(args.grid)]
+    _check_run_folder(out, args, parameters, ["sweep.json", "sweep.csv"], names)
+    from bopdist_eval.evaluate.sweep import check_sweep_outputs
+
+    check_sweep_outputs(out, names)
     harness = EvalParams(**_harness_roots(args))
-    rows = run_sweep(args.method, _method_parameters(args), dataset, out, args.grid,
+    rows = run_sweep(args.method, parameters, dataset, out, args.grid,
                      workers=args.workers or os.cpu_count() or 1, executor=args.executor,
                      ray_address=args.ray_address, harness=harness, progress=not args.quiet)
     print(f"sweep: {len(rows)} configurations of {args.method} on {args.dataset}/{args.split} in {out}")
@@ -328,10 +376,63 @@ def run(argv=None) -> int:
         from bopdist_eval.cli_symmetries import run_symmetries
 
         return run_symmetries(args)
-    paths = expand_results_paths(args.results)
-    dataset = _open_dataset(args, paths[0])
-    protocol = "bop19" if args.command == "score" else "distribution"
-    distrib_gt = (args.protocol if args.command == "score" else args.gt) in ("bopdistrib",)
+    return _run_score(args)
+
+
+def _results_groups(args, paths: list[Path]) -> dict[tuple[str, str], list[Path]]:
+    """The results files by the (dataset, split) that scores them: --dataset / --split, else the file's
+    name METHOD_DATASET-SPLIT; a file whose name has none takes the others' when they agree, else tless/test."""
+    names = [(path, ResultName.parse(path)) for path in paths]
+    named = {(name.dataset, name.split) for _, name in names if name.dataset}
+    fallback = next(iter(named)) if len(named) == 1 else ("tless", "test")
+    groups: dict[tuple[str, str], list[Path]] = {}
+    for path, name in names:
+        dataset = args.dataset or name.dataset or fallback[0]
+        split = args.split or (name.split if name.dataset else fallback[1])
+        groups.setdefault((dataset, split), []).append(path)
+    return groups
+
+
+#: --out suffixes that name a file, not a folder (score writes OUT.json + OUT.csv, or a folder).
+_FILE_SUFFIXES = {".csv", ".tsv", ".txt", ".md", ".html", ".yaml", ".yml", ".toml", ".xlsx", ".xls", ".pdf",
+                  ".png", ".jpg", ".npy", ".npz", ".pkl", ".parquet", ".ply", ".zip", ".gz"}
+_OUT_HINT = "give OUT.json for one file, or a folder"
+
+
+def _check_score_outputs(args, paths: list[Path]) -> None:
+    """Refuse an --out that would replace a results file it scores, or any file it did not write
+    (before anything is scored): see the --out help. A folder whose manifest says its last run did
+    not finish gets a warning line (its outputs are replaced)."""
+    from bopdist_eval.evaluate.runner import is_json_out, output_paths, replaceable_output
+    from bopdist_eval.io import check_output_file, check_output_folder, check_outputs, incomplete_run_note
+
+    out = args.out
+    if out is None:
+        return
+    if len(paths) > 1 and is_json_out(out):
+        raise CommandError(f"--out {out}: several results files need a folder, not a .json file")
+    planned = output_paths([path.stem for path in paths], out)
+    check_outputs(planned, inputs=paths, given=out)
+    if len(paths) == 1 and is_json_out(out):
+        check_output_file(out, replaceable=replaceable_output)
+        check_output_file(planned[1], replaceable=replaceable_output, given=out)
+    else:
+        if out.exists() and not out.is_dir():
+            raise CommandError(f"--out {out}: an existing file, not a folder ({_OUT_HINT})")
+        if out.suffix.lower() in _FILE_SUFFIXES and not out.is_dir():
+            raise CommandError(f"--out {out}: a {out.suffix} file name, not a folder: score writes JSON and CSV files; "
+                               f"{_OUT_HINT}")
+        check_output_folder(out)
+        for path in planned:
+            check_output_file(path, replaceable=replaceable_output, given=out)
+    folder = planned[0].parent
+    note = incomplete_run_note(folder)
+    if note:
+        print(f"bopdist: warning: --out {out}: {note.removeprefix(f'{folder}: ')}; its files are replaced",
+              file=sys.stderr)
+
+
+def _gt_sources(args, dataset: BopDataset, distrib_gt: bool) -> dict:
     if args.found_symmetries is not None:
         from bopdist_eval.evaluate.gt import models_info_with_found_symmetries
 
@@ -345,13 +446,54 @@ def run(argv=None) -> int:
         from bopdist_eval.distrib.annotate import DistribGT
 
         gt_sources["bop-distrib"] = DistribGT(dataset, args.distrib_root, args.candidates)
+    return gt_sources
+
+
+def _one_dataset_options(args, distrib_gt: bool) -> list[str]:
+    """The given options that name one dataset's files (so cannot serve results files of several)."""
+    options = {"--protocol/--gt bopdistrib": distrib_gt, "--found-symmetries": args.found_symmetries,
+               "--distrib-root": args.distrib_root, "--candidates": args.candidates,
+               "an absolute --targets": Path(args.targets).is_absolute()}
+    return [option for option, given in options.items() if given]
+
+
+def _run_score(args) -> int:
+    """``score`` and ``score-distrib``: each results file against its own dataset (see _results_groups)."""
     from bopdist_eval.evaluate.distribution import DistributionParams
 
-    scores_by_gt, comparison = compare_gt_sources(
-        paths, dataset, gt_sources, protocol, args.strict, progress=not args.quiet,
-        distribution_params=DistributionParams(weighted=getattr(args, "weighted", False)))
-    scores = scores_by_gt[list(gt_sources)[-1]]
-    board = leaderboard(scores)
+    paths, notes = scan_results_paths(args.results)
+    for note in notes:
+        print(f"bopdist: warning: {note}", file=sys.stderr)
+    protocol = "bop19" if args.command == "score" else "distribution"
+    distrib_gt = (args.protocol if args.command == "score" else args.gt) in ("bopdistrib",)
+    groups = _results_groups(args, paths)
+    one_dataset = _one_dataset_options(args, distrib_gt)
+    if len(groups) > 1 and one_dataset:
+        (first, *_), (second, *_) = list(groups.values())[:2]
+        described = ", ".join(f"{dataset}/{split}" for dataset, split in groups)
+        raise CommandError(f"{first}, {second}: results files of several datasets ({described}); "
+                           f"{', '.join(one_dataset)} belong to one: score each dataset on its own")
+    _check_score_outputs(args, paths)
+    # Every group's dataset (and GT) first: a missing second dataset fails before anything is scored.
+    opened = []
+    for (dataset_name, split), group in groups.items():
+        dataset = open_dataset(args.bop_path, dataset_name, split, model_type=args.model_type,
+                               targets_filename=args.targets)
+        opened.append((dataset_name, split, group, dataset, _gt_sources(args, dataset, distrib_gt)))
+    scores_by_gt, comparison = {}, None
+    boards = []
+    for dataset_name, split, group, dataset, gt_sources in opened:
+        group_scores, comparison = compare_gt_sources(
+            group, dataset, gt_sources, protocol, args.strict, progress=not args.quiet,
+            distribution_params=DistributionParams(weighted=getattr(args, "weighted", False)))
+        for label, found in group_scores.items():
+            scores_by_gt.setdefault(label, []).extend(found)
+        board = leaderboard(group_scores[list(gt_sources)[-1]])
+        if len(groups) > 1 and not board.empty:
+            board.insert(1, "dataset", f"{dataset_name}/{split}")
+        boards.append(board)
+    scores = scores_by_gt[list(scores_by_gt)[-1]]
+    board = boards[0] if len(boards) == 1 else pd.concat(boards, ignore_index=True)
     for score in scores:
         if protocol == "bop19":
             _print_bop19(score, args.per_object)
@@ -366,21 +508,26 @@ def run(argv=None) -> int:
         for issue in score.issues:
             print(f"bopdist: warning: {issue}", file=sys.stderr)
     if len(scores) > 1 and not distrib_gt:
-        print("\nleaderboard:")
+        print("\nleaderboard" + (" (ranked within each dataset):" if len(groups) > 1 else ":"))
         print(board.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
     if args.out is not None:
-        if len(scores) > 1 and args.out.suffix == ".json":
-            raise CommandError(f"--out {args.out}: several results files need a folder, not a .json file")
-        for path in write_outputs(scores, comparison if distrib_gt else board, args.out):
+        for path in write_outputs(scores, comparison if distrib_gt else board, args.out, command=args.command):
             print(f"wrote {path}")
     return 0
 
 
 def main(argv=None) -> int:
+    from bopdist_eval.cli_common import file_warnings_as_lines
+
     try:
-        return run(argv)
+        with file_warnings_as_lines():
+            return run(argv)
     except (CommandError, DataFileError, ResultsFileError) as error:
         print(f"bopdist: error: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:  # the file system refused (read-only, no space, not a folder, ...): one line
+        where = error.filename2 or error.filename or "bopdist"  # a rename: its target, the file a user knows
+        print(f"bopdist: error: {where}: {error.strerror or error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("bopdist: interrupted", file=sys.stderr)

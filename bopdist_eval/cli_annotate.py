@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from bopdist_eval.cli_common import add_dataset_arguments, open_dataset
+from bopdist_eval.io import check_output_folder
 
 
 def add_annotate_parser(subparsers) -> argparse.ArgumentParser:
@@ -21,7 +22,9 @@ def add_annotate_parser(subparsers) -> argparse.ArgumentParser:
         "annotate", help="image-wise GT pose distributions (BOP-Distrib, SPEC §5)",
         description="Per GT instance, keep the candidate symmetries of its object (distrib_candidates files) "
                     "that map the visible surface onto the surface, and write <split>/<scene>/scene_gt_distrib.json. "
-                    "Complete scenes annotated with the same parameters and inputs are skipped.")
+                    "Complete scenes annotated with the same parameters and inputs are skipped. It writes only "
+                    "scene_gt_distrib*.json and gt_distrib_stats.json, names no input has: it never writes over "
+                    "an input.")
     add_dataset_arguments(parser)
     parser.add_argument("--candidates", default=None,
                         help="folder of the obj_XXXXXX.json candidates files (default: <dataset>/distrib_candidates), "
@@ -64,6 +67,7 @@ def run_annotate(args) -> int:
         print(f"bopdist: error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
+    check_output_folder(args.out if args.out is not None else dataset.split_path, "--out" if args.out else None)
     try:
         summary = annotate_dataset(dataset, candidates_dir=args.candidates, params=params, workers=args.workers,
                                    scenes=args.scenes, resume=not args.overwrite, progress=not args.quiet,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import warnings
 
@@ -46,3 +47,24 @@ def method_parameters(items: list[str], config_path=None) -> dict:
         except json.JSONDecodeError:
             params[key] = value
     return params
+
+
+@contextlib.contextmanager
+def file_warnings_as_lines():
+    """Within the block, each :class:`~bopdist_eval.io.DataFileWarning` (a file a run could not use and
+    worked around, e.g. a corrupt cache entry it recomputes) is printed at once as one line
+    ``bopdist: warning: <message>`` on stderr; other warnings are shown as before."""
+    from bopdist_eval.io import DataFileWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", DataFileWarning)  # every file, not once per code location
+        previous = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if issubclass(category, DataFileWarning):
+                print(f"bopdist: warning: {message}", file=sys.stderr)
+            else:
+                previous(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        yield

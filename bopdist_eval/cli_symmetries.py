@@ -17,7 +17,7 @@ from pathlib import Path
 
 from bopdist_eval.geometry.partial_symmetry import SymmetrySearchParams, write_dataset_candidates
 from bopdist_eval.cli_common import add_dataset_arguments, open_dataset
-from bopdist_eval.io import DataFileError
+from bopdist_eval.io import DataFileError, check_output_folder
 
 
 def add_symmetries_parser(subparsers) -> argparse.ArgumentParser:
@@ -27,7 +27,8 @@ def add_symmetries_parser(subparsers) -> argparse.ArgumentParser:
         description="Search every object model for rigid transforms that map most of its surface onto "
                     "itself (global and partial symmetries) and write the candidate set C_o per object "
                     "(models_info's symmetries always included). Existing files are skipped unless "
-                    "--overwrite.")
+                    "--overwrite. It writes only obj_XXXXXX.json and symmetries_report.md, never a model "
+                    "(.ply) or models_info.json.")
     add_dataset_arguments(parser, split=False)
     parser.add_argument("--objects", nargs="+", type=int, default=None, metavar="OBJ_ID",
                         help="object ids (default: all in models_info)")
@@ -66,6 +67,8 @@ def run_symmetries(args: argparse.Namespace) -> int:
     """Handler of ``bopdist symmetries``: writes the files, prints a summary (and the report)."""
     params = search_params(args)
     dataset = open_dataset(args.bop_path, args.dataset, model_type=args.model_type)
+    check_output_folder(args.out if args.out is not None else Path(dataset.path) / "distrib_candidates",
+                        "--out" if args.out is not None else None)
     try:
         run = write_dataset_candidates(dataset, args.out, args.objects, params, overwrite=args.overwrite,
                                        progress=not args.quiet)

@@ -20,7 +20,9 @@ def add_tables_parser(subparsers) -> argparse.ArgumentParser:
         description="Distribution P/R with rank, best pose MSPD/MSSD/AVG, ablation, per-object and per-visibility "
                     "tables as OUT/tables/*.{csv,md,tex} (and a standalone OUT/tables/tables.tex), precision/recall "
                     "curves, ablation plots and SO(3) plots as OUT/figures/*.png. RUN: a `bopdist eval --out` folder "
-                    "or a `bopdist score`/`score-distrib` JSON (those of one method merge).")
+                    "or a `bopdist score`/`score-distrib` JSON (those of one method merge). It writes only "
+                    "under OUT/tables and OUT/figures, and refuses an OUT whose tables/ or figures/ holds a RUN "
+                    "or the --sweep folder.")
     parser.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run folder(s) or score JSON file(s)")
     parser.add_argument("--sweep", default=None, type=Path, help="a `bopdist sweep --out` folder (ablation table)")
     parser.add_argument("--reported", action="store_true",
@@ -59,6 +61,11 @@ def run_tables(args) -> int:
     if args.bootstrap < 0 or not 0 < args.level < 1 or args.so3_instances < 0:
         print("bopdist: error: --bootstrap and --so3-instances must be >= 0 and --level in (0, 1)", file=sys.stderr)
         return 2
+    from bopdist_eval.io import check_output_folder, check_outputs
+
+    check_output_folder(args.out)
+    check_outputs(inputs=[*args.runs, *([args.sweep] if args.sweep is not None else [])],
+                  output_folders=[args.out / "tables", args.out / "figures"], given=args.out)
     runs = load_runs(args.runs, labels)
     sweep = load_sweep(args.sweep) if args.sweep is not None else None
     params = ReportParams(bootstrap=args.bootstrap, level=args.level, seed=args.seed, reported=args.reported,

@@ -71,43 +71,185 @@ def read_json(path: str | os.PathLike) -> Any:
         raise DataFileError(f"{path}: file not found") from None
     except json.JSONDecodeError as error:
         raise DataFileError(f"{path}:{error.lineno}: invalid JSON ({error.msg})") from None
+    except UnicodeDecodeError as error:
+        raise DataFileError(f"{path}: not UTF-8 text (byte {error.start}), so not a JSON file") from None
+    except RecursionError:
+        raise DataFileError(f"{path}: JSON nested too deeply to read (lists or objects inside each other "
+                            "thousands of levels deep)") from None
 
 
-def number_list(value, count: int, where: str):
-    """A JSON list of ``count`` finite numbers -> float64 array (count,); DataFileError naming ``where``."""
-    import numpy as np
+# ----------------------------------------------------------------------------------------------
+# Output guards: no command writes over a file it reads, and its output folders are recognisable.
 
-    if not isinstance(value, list) or len(value) != count:
-        size = len(value) if isinstance(value, list) else type(value).__name__
-        raise DataFileError(f"{where} has {size} values, expected {count}")
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DataFileError(f"{where} has a value that is not a number") from None
-    if array.shape != (count,) or not np.all(np.isfinite(array)):
-        raise DataFileError(f"{where} must hold {count} finite numbers")
-    return array
+#: The manifest a command leaves in a folder it writes files into: which files it wrote, and whether
+#: its last run there finished. Folder expansion (``bopdist score DIR``) skips the files it lists.
+MANIFEST_NAME = ".bopdist-outputs.json"
 
 
-def rigid_transforms(entries, where: str, item: str):
-    """A JSON list of ``{"R": [9], "t": [3]}`` -> (R (N, 3, 3), t (N, 3)), every R a rotation.
+def _resolved(path: str | os.PathLike) -> Path:
+    return Path(os.path.abspath(path)).resolve()
 
-    Errors name ``where`` and the entry: ``<where>: <item> 3: R has 8 values, expected 9``.
+
+def _is_within(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def check_outputs(outputs=(), inputs=(), output_folders=(), option: str = "--out", given=None) -> None:
+    """Refuse a command whose outputs would replace what it reads; raises :class:`DataFileError`.
+
+    outputs: the files the command will write; inputs: the files (or folders) it reads;
+    output_folders: folders it fills with files whose names are not known in advance (no input
+    may lie inside one). Paths are compared resolved (symlinks followed). ``given``: the option's
+    value as typed (default: the first output). Refusals read ``--out X: would write over INPUT
+    (an input of this command)``; two outputs on one file are refused too.
     """
-    import numpy as np
+    outputs = [Path(p) for p in outputs]
+    given = (outputs[0] if outputs else "") if given is None else given
+    read = {_resolved(p): Path(p) for p in inputs}
+    seen: dict[Path, Path] = {}
+    for output in outputs:
+        real = _resolved(output)
+        if real in read:
+            raise DataFileError(f"{option} {given}: would write over {read[real]} (an input of this command)")
+        if real in seen:
+            raise DataFileError(f"{option} {given}: two outputs would go to {output}; give the inputs different names")
+        seen[real] = output
+    for folder in map(Path, output_folders):
+        real_folder = _resolved(folder)
+        for real, shown in read.items():
+            if _is_within(real, real_folder):
+                raise DataFileError(f"{option} {given}: would write into {folder}, which holds {shown} (an input "
+                                    "of this command)")
 
-    if not isinstance(entries, list) or not entries:
-        raise DataFileError(f"{where}: {item}s must be a non-empty list of {{R, t}}")
-    R = np.empty((len(entries), 3, 3))
-    t = np.empty((len(entries), 3))
-    for index, entry in enumerate(entries):
-        entry_where = f"{where}: {item} {index}"
-        if not isinstance(entry, dict) or "R" not in entry or "t" not in entry:
-            raise DataFileError(f"{entry_where}: expected an object with R (9 numbers) and t (3 numbers)")
-        R[index] = number_list(entry["R"], 9, f"{entry_where}: R").reshape(3, 3)
-        t[index] = number_list(entry["t"], 3, f"{entry_where}: t")
-    defect = np.abs(np.matmul(R, np.swapaxes(R, 1, 2)) - np.eye(3)).max(axis=(1, 2))
-    bad = np.flatnonzero((defect > 1e-6) | (np.linalg.det(R) < 0))
-    if len(bad):
-        raise DataFileError(f"{where}: {item} {bad[0]}: R is not a rotation (|R R^T - I| = {defect[bad[0]]:.2g})")
-    return R, t
+
+def check_output_folder(folder: str | os.PathLike, option: str | None = "--out") -> None:
+    """Refuse an output folder that cannot be one: a regular file, under a regular file, or in a folder
+    this process may not write to. ``option`` None: the command's default folder (named as such).
+
+    (A read-only folder is detected with ``os.access``, which is what the OS will answer; root may
+    write into a folder chmod made read-only, but not into a read-only file system.)
+    """
+    folder = Path(folder)
+    where = f"{option} {folder}" if option else f"{folder} (the default output folder)"
+    hint = "" if option else "; give another with --out"
+    if folder.exists() and not folder.is_dir():
+        raise DataFileError(f"{where}: is a file, not a folder{hint}")
+    _check_creatable(folder, where, hint)
+
+
+def _check_creatable(path: Path, where: str, hint: str = "") -> None:
+    """The nearest existing ancestor of ``path`` (or ``path`` itself) must be a folder this process may
+    write into."""
+    ancestor = Path(path)
+    while not ancestor.exists():  # "/" and "." exist; a path under a regular file does not
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise DataFileError(f"{where}: {ancestor} is a file, not a folder{hint}")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise DataFileError(f"{where}: {ancestor} is read-only (cannot write into it){hint}")
+
+
+def check_output_file(path: str | os.PathLike, option: str = "--out", replaceable=None, given=None) -> None:
+    """Refuse an output file path that cannot be written, or where a file the command did not write lies.
+
+    replaceable(path) -> bool: whether an existing file there may be replaced (e.g. it is a score
+    JSON of an earlier run); default: any existing regular file may. ``given``: the option's value
+    as typed when ``path`` is one of several outputs it stands for.
+    """
+    path = Path(path)
+    where = f"{option} {path if given is None else given}"
+    what = "" if given is None else f" {path}"
+    if path.is_dir():
+        raise DataFileError(f"{where}:{what} is a folder, not a file")
+    if path.exists() and replaceable is not None and not replaceable(path):
+        replaced = "is" if given is None else f"would replace {path},"
+        raise DataFileError(f"{where}: {replaced} an existing file that this command did not write (not replaced)")
+    _check_creatable(path.parent, where)
+
+
+def read_manifest(folder: str | os.PathLike) -> dict | None:
+    """The manifest of an output folder (see :data:`MANIFEST_NAME`), or None when it has none or it
+    cannot be read (then nothing in the folder counts as the tool's own)."""
+    path = Path(folder) / MANIFEST_NAME
+    try:
+        manifest = read_json(path)
+    except (DataFileError, OSError):
+        return None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), list):
+        return None
+    return manifest
+
+
+def write_manifest(folder: str | os.PathLike, command: str, files, complete: bool) -> Path:
+    """Record in ``folder``'s manifest that ``command`` writes ``files`` (names in ``folder``), kept
+    with the names an earlier manifest listed; ``complete`` False marks a run in progress (a
+    killed run leaves it so). Deterministic bytes: sorted names, no time stamps."""
+    folder = Path(folder)
+    previous = read_manifest(folder) or {"files": []}
+    names = sorted({str(name) for name in previous["files"]} | {str(name) for name in files})
+    return atomic_write_json(folder / MANIFEST_NAME, {"written_by": f"bopdist {command}", "complete": complete,
+                                                      "files": names})
+
+
+def incomplete_run_note(folder: str | os.PathLike) -> str | None:
+    """A warning for a folder whose manifest says the run writing there did not finish (it was killed:
+    its outputs there may be partial, or stale beside new ones), or None."""
+    manifest = read_manifest(folder)
+    if manifest is None or manifest.get("complete", True) is not False:
+        return None
+    return (f"{folder}: the last {manifest.get('written_by', 'bopdist')} run writing here did not finish (killed?): "
+            f"its outputs here may be partial ({Path(folder) / MANIFEST_NAME} says \"complete\": false)")
+
+
+def remove_stale_temporaries(path: str | os.PathLike, every_file: bool = False) -> list[Path]:
+    """Delete the temporary files :func:`atomic_path` leaves when a run is killed mid-write
+    (``.NAME.<random>.tmpSUFFIX``); returns those removed (sorted).
+
+    path: an output file of the command: only the temporaries of that name, beside it, are removed
+    (a user's ``.notes.old.tmp`` in the same folder is not). ``every_file``: ``path`` is a folder
+    that only the tool writes into, one run at a time (a cache/ or mask/ folder): the temporaries
+    of every file in it (not below it) are removed.
+    """
+    import re
+
+    path = Path(path)
+    folder = path if every_file else path.parent
+    if every_file:
+        temporary = re.compile(r"^\..+\.[a-z0-9_]+\.tmp(\.[A-Za-z0-9]+)?$")
+    else:
+        temporary = re.compile(rf"^\.{re.escape(path.name)}\.[a-z0-9_]+\.tmp{re.escape(path.suffix)}$")
+    if not folder.is_dir():
+        return []
+    removed = []
+    for stale in folder.iterdir():
+        if temporary.match(stale.name) and stale.is_file():
+            stale.unlink()
+            removed.append(stale)
+    return sorted(removed)
+
+
+# ----------------------------------------------------------------------------------------------
+# Resumable runs: state files that cannot be used are recomputed, with a warning.
+
+
+class DataFileWarning(UserWarning):
+    """A file the run could not use and worked around (e.g. a corrupt cache entry, recomputed);
+    ``bopdist`` shows it as ``bopdist: warning: <message>``. The message names the file."""
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """In a worker process: be killed when the parent process dies (Linux: PR_SET_PDEATHSIG), so that
+    a run killed with kill -9 leaves no worker writing beside its rerun; exits at once when the
+    parent is already gone. Elsewhere, only that check."""
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(0)

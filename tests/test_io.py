@@ -49,3 +49,23 @@ def test_atomic_writes_get_the_usual_permissions(tmp_path):
     assert path.read_bytes() == b"abc"
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
     assert [p.name for p in tmp_path.iterdir()] == ["out.bin"]  # no temporary file left
+
+
+def test_stale_temporaries_of_one_output_or_of_a_tool_folder(tmp_path):
+    from bopdist_eval.io import remove_stale_temporaries
+
+    own = tmp_path / ".predictions.csv.k3j9x2ab.tmp.csv"
+    others = [tmp_path / ".notes.old.tmp", tmp_path / ".other.csv.k3j9x2ab.tmp.csv", tmp_path / "predictions.csv",
+              tmp_path / ".predictions.csv.k3j9x2ab.tmp.json"]
+    for path in [own, *others]:
+        path.write_text("x")
+    assert remove_stale_temporaries(tmp_path / "predictions.csv") == [own]
+    assert all(path.exists() for path in others)
+    assert remove_stale_temporaries(tmp_path / "missing" / "a.json") == []
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    stale = [cache / ".000001_000000.json.x1y2z3w4.tmp.json", cache / ".a.png.q1w2e3r4.tmp.png"]
+    for path in [*stale, cache / "000001_000000.json"]:
+        path.write_text("x")
+    assert remove_stale_temporaries(cache, every_file=True) == sorted(stale)
+    assert [p.name for p in cache.iterdir()] == ["000001_000000.json"]

@@ -7,10 +7,14 @@ import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from bopdist_eval.data.models import list_model_ids, load_mesh, model_path, read_ply_vertices
+from bopdist_eval.data.checks import (
+    first_non_rotation, has_bool, id_key, json_dict, json_id, json_list, stacked_ids, stacked_numbers,
+)
+from bopdist_eval.data.models import list_model_ids, load_mesh, model_path, read_models_info, read_ply_vertices
 from bopdist_eval.geometry.model_geometry import ModelGeometry
 from bopdist_eval.io import DataFileError, read_json
 
@@ -75,9 +79,14 @@ def _params_from_folder(path: Path, name: str) -> DatasetParams:
         return DatasetParams(name, image_size={})
     content = read_json(file)
     try:
-        sizes = {str(split): (int(size[0]), int(size[1])) for split, size in content["image_size"].items()}
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError):
+        sizes = {str(split): tuple(size) for split, size in content["image_size"].items()}
+    except (KeyError, TypeError, AttributeError):
         raise DataFileError(f"{file}: expected {{\"image_size\": {{split: [width, height], ...}}}}") from None
+    for split, size in sizes.items():
+        # MPD/MSPD are multiplied by 640 / width: a width <= 0 would make every pose correct.
+        if len(size) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
+            raise DataFileError(f"{file}: image_size of split {split!r} must be [width, height], two integers > 0, "
+                                f"not {list(size)}")
     return DatasetParams(name, image_size=sizes)
 
 
@@ -115,6 +124,105 @@ class Target:
     inst_count: int
 
 
+def _image_lists(content, path: Path, what: str) -> dict[int, list]:
+    """{im_id: list} of a scene file ({"<im_id>": [...]}); keys and values checked."""
+    json_dict(content, str(path), f"{{im_id: [{what}]}}")
+    images = {}
+    for key, value in content.items():
+        im_id = id_key(key, str(path), "image id")
+        if im_id in images:
+            raise DataFileError(f"{path}: image {im_id} is listed twice")
+        images[im_id] = json_list(value, f"{path}: image {im_id}", f"a list of {what}")
+    return images
+
+
+def _instance_where(path: Path, images: dict[int, list]) -> Callable[[int], str]:
+    """where(i) -> "FILE: image I, gt_id G" of the i-th instance of a scene file (made on demand)."""
+    keys = [(im_id, gt_id) for im_id, image in images.items() for gt_id in range(len(image))]
+    return lambda index: f"{path}: image {keys[index][0]}, gt_id {keys[index][1]}"
+
+
+def _columns(entries: list, fields: tuple[str, ...], where: Callable[[int], str], what: str) -> list[list]:
+    """The values of ``fields`` in every entry (JSON objects): one list per field.
+
+    The per-entry checks (an object, every field present) run only to name the first bad entry.
+    """
+    try:
+        return [[entry[name] for entry in entries] for name in fields]
+    except (TypeError, KeyError, IndexError):
+        pass
+    for index, entry in enumerate(entries):
+        json_dict(entry, where(index), what)
+        for name in fields:
+            _require(entry, name, where(index))
+    raise DataFileError(f"{where(0)}: expected {what}")  # not reached: the loop names the entry
+
+
+def _visib_fract(info_path: Path, images: dict[int, list]) -> np.ndarray:
+    """visib_fract of every GT instance of ``images`` (scene_gt order) from scene_gt_info.json: (N,).
+
+    NaN where an image has no info entry or an entry no visib_fract; a value present must be a
+    number in [0, 1] (a NaN written in the file is an error, not "absent").
+    """
+    infos = _image_lists(read_json(info_path), info_path, "GT info entries")
+    visib, present, where_of = [], [], []
+    for im_id, image in images.items():
+        entries = infos.get(im_id)
+        if entries is None:
+            visib.append(np.full(len(image), np.nan))
+            continue
+        if len(entries) != len(image):
+            raise DataFileError(
+                f"{info_path}: image {im_id} has {len(entries)} entries, scene_gt.json has {len(image)}")
+        visib.append(np.full(len(image), np.nan))
+        present.append((len(visib) - 1, entries))
+        where_of += [(im_id, gt_id) for gt_id in range(len(entries))]
+
+    def where(index: int) -> str:
+        return f"{info_path}: image {where_of[index][0]}, gt_id {where_of[index][1]}"
+
+    values = _visib_values([entry for _, entries in present for entry in entries], where)
+    offset = 0
+    for part, entries in present:
+        visib[part] = values[offset:offset + len(entries)]
+        offset += len(entries)
+    return np.concatenate(visib) if visib else np.empty(0)
+
+
+def _visib_values(entries: list, where: Callable[[int], str]) -> np.ndarray:
+    """visib_fract of info entries (JSON objects), NaN where absent: (N,) float64, checked."""
+    try:
+        values = np.array([entry["visib_fract"] for entry in entries])
+        if values.dtype.kind in "iuf" and values.ndim == 1 and ((values >= 0) & (values <= 1)).all() \
+                and not has_bool(entry["visib_fract"] for entry in entries):
+            return values.astype(np.float64, copy=False)
+    except (TypeError, KeyError, IndexError, ValueError):
+        pass
+    values = np.full(len(entries), np.nan)
+    for index, entry in enumerate(entries):
+        json_dict(entry, where(index), "a GT info entry {visib_fract, ...}")
+        if "visib_fract" not in entry:
+            continue
+        value = entry["visib_fract"]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+            raise DataFileError(f"{where(index)}: visib_fract must be a number in [0, 1], not {value!r}")
+        values[index] = value
+    return values
+
+
+def _first_bad_intrinsics(K: np.ndarray) -> tuple[int, str] | None:
+    """(index, what is wrong) of the first K (N, 3, 3) that is not a camera matrix, else None."""
+    last_row = np.abs(K[:, 2] - [0.0, 0.0, 1.0]).max(axis=1) if len(K) else np.zeros(0)
+    focal = np.minimum(K[:, 0, 0], K[:, 1, 1])
+    bad = np.flatnonzero((last_row > 1e-9) | ~(focal > 0) | ~(np.abs(np.linalg.det(K)) > 0))
+    if not len(bad):
+        return None
+    index = int(bad[0])
+    if last_row[index] > 1e-9:
+        return index, "must end with the row 0 0 1"
+    return index, "is singular (fx and fy must be > 0)"
+
+
 def _require(entry: dict, key: str, where: str):
     if key not in entry:
         raise DataFileError(f"{where}: missing field {key!r}")
@@ -144,7 +252,8 @@ class BopDataset:
         targets_path = Path(targets_filename)
         self.targets_path = targets_path if targets_path.is_absolute() else self.path / targets_path
         self._geometry: dict[int, ModelGeometry] = {}
-        self._scene_gt: dict[int, dict[int, list[GTInstance]]] = {}
+        self._scene_gt: dict[tuple[int, bool], dict[int, list[GTInstance]]] = {}  # (scene_id, with_info)
+        self._scene_poses_read: dict[int, tuple] = {}
         self._scene_camera: dict[int, dict[int, dict]] = {}
 
     def _choose_model_type(self, requested: str | None) -> str:
@@ -170,18 +279,30 @@ class BopDataset:
         return self.params.width(self.split)
 
     # Models --------------------------------------------------------------------------------
+    @property
+    def models_info_path(self) -> Path:
+        return self.models_dir / "models_info.json"
+
     @cached_property
     def models_info(self) -> dict[int, dict]:
-        path = self.models_dir / "models_info.json"
-        info = read_json(path)
-        try:
-            return {int(key): value for key, value in info.items()}
-        except (ValueError, AttributeError):
-            raise DataFileError(f"{path}: keys must be object ids") from None
+        """{obj_id: entry}, checked once (see :func:`~bopdist_eval.data.models.read_models_info`)."""
+        return read_models_info(self.models_info_path)
 
     @cached_property
     def obj_ids(self) -> list[int]:
-        return sorted(self.models_info) or list_model_ids(self.models_dir)
+        """The objects of models_info plus those with a model file: the ids a results row may name.
+
+        An object without a models_info entry is an error naming models_info.json where it is used
+        (a GT instance, a target, :meth:`geometry`), not here: a stray model file harms no command
+        that does not use it, and a row naming it is the dataset's fault, not the submission's.
+        """
+        return sorted(set(self.models_info) | set(list_model_ids(self.models_dir)))
+
+    def _require_model_info(self, obj_id: int, what: str) -> None:
+        if obj_id not in self.models_info:
+            model = model_path(self.models_dir, obj_id)
+            has_model = f"; its model {model.name} is in {self.models_dir.name}" if model.exists() else ""
+            raise DataFileError(f"{self.models_info_path}: no entry for obj_id {obj_id} ({what}{has_model})")
 
     def model_points(self, obj_id: int) -> np.ndarray:
         """All vertices of the evaluation model: (P, 3) float64, exactly as in the file."""
@@ -189,8 +310,7 @@ class BopDataset:
 
     def geometry(self, obj_id: int) -> ModelGeometry:
         if obj_id not in self._geometry:
-            if obj_id not in self.models_info:
-                raise DataFileError(f"{self.models_dir / 'models_info.json'}: no entry for obj_id {obj_id}")
+            self._require_model_info(obj_id, "needed for its geometry")
             diameter = float(self.models_info[obj_id]["diameter"])
             self._geometry[obj_id] = ModelGeometry.from_points(self.model_points(obj_id), diameter)
         return self._geometry[obj_id]
@@ -208,45 +328,74 @@ class BopDataset:
     def scene_path(self, scene_id: int) -> Path:
         return self.split_path / f"{scene_id:06d}"
 
-    def scene_gt(self, scene_id: int) -> dict[int, list[GTInstance]]:
-        """{im_id: [GTInstance, ...]} in gt_id order, with visib_fract from scene_gt_info (NaN if absent)."""
-        if scene_id in self._scene_gt:
-            return self._scene_gt[scene_id]
+    def scene_gt(self, scene_id: int, with_info: bool = True) -> dict[int, list[GTInstance]]:
+        """{im_id: [GTInstance, ...]} in gt_id order, with visib_fract from scene_gt_info (NaN if absent).
+
+        Checked once per scene: ids, 9 + 3 finite numbers per pose, R a rotation, every object
+        in models_info, and scene_gt_info entries matching (visib_fract in [0, 1]).
+        with_info False: scene_gt.json alone, visib_fract NaN, scene_gt_info.json not read (for
+        ``bopdist gt-info``, which rewrites that file and must not need the old one); cached apart.
+        """
+        if (scene_id, with_info) not in self._scene_gt:
+            images, obj_ids, R, t = self._scene_poses(scene_id)
+            info_path = self.scene_path(scene_id) / "scene_gt_info.json"
+            visib = _visib_fract(info_path, images) if with_info and info_path.exists() else np.full(len(R), np.nan)
+            scene: dict[int, list[GTInstance]] = {}
+            index = 0
+            for im_id, image in images.items():
+                scene[im_id] = [GTInstance(scene_id, im_id, gt_id, obj_ids[index + gt_id], R[index + gt_id],
+                                           t[index + gt_id], float(visib[index + gt_id]))
+                                for gt_id in range(len(image))]
+                index += len(image)
+            self._scene_gt[(scene_id, with_info)] = scene
+        return self._scene_gt[(scene_id, with_info)]
+
+    def _scene_poses(self, scene_id: int):
+        """scene_gt.json of a scene, checked (once): ({im_id: entries}, obj_ids [N], R (N, 3, 3), t (N, 3))."""
+        if scene_id in self._scene_poses_read:
+            return self._scene_poses_read[scene_id]
         gt_path = self.scene_path(scene_id) / "scene_gt.json"
-        info_path = self.scene_path(scene_id) / "scene_gt_info.json"
-        raw_gt = read_json(gt_path)
-        raw_info = read_json(info_path) if info_path.exists() else {}
-        scene: dict[int, list[GTInstance]] = {}
-        for im_key, entries in raw_gt.items():
-            im_id = int(im_key)
-            infos = raw_info.get(im_key)
-            if infos is not None and len(infos) != len(entries):
-                raise DataFileError(
-                    f"{info_path}: image {im_id} has {len(infos)} entries, scene_gt.json has {len(entries)}"
-                )
-            instances = []
-            for gt_id, entry in enumerate(entries):
-                where = f"{gt_path}: image {im_id}, gt_id {gt_id}"
-                R = np.asarray(_require(entry, "cam_R_m2c", where), dtype=np.float64)
-                t = np.asarray(_require(entry, "cam_t_m2c", where), dtype=np.float64)
-                if R.size != 9 or t.size != 3:
-                    raise DataFileError(f"{where}: cam_R_m2c needs 9 values and cam_t_m2c 3")
-                visib = float(infos[gt_id].get("visib_fract", np.nan)) if infos is not None else np.nan
-                instances.append(GTInstance(scene_id, im_id, gt_id, int(_require(entry, "obj_id", where)),
-                                            R.reshape(3, 3), t.reshape(3), visib))
-            scene[im_id] = instances
-        self._scene_gt[scene_id] = scene
-        return scene
+        images = _image_lists(read_json(gt_path), gt_path, "GT instances")
+        where = _instance_where(gt_path, images)
+        entries = [entry for image in images.values() for entry in image]
+        obj_ids, R, t = _columns(entries, ("obj_id", "cam_R_m2c", "cam_t_m2c"), where,
+                                 "a GT instance {obj_id, cam_R_m2c, cam_t_m2c}")
+        obj_ids = stacked_ids(obj_ids, where, "obj_id").tolist()
+        R = stacked_numbers(R, 9, lambda i: f"{where(i)}: cam_R_m2c").reshape(-1, 3, 3)
+        t = stacked_numbers(t, 3, lambda i: f"{where(i)}: cam_t_m2c")
+        bad = first_non_rotation(R)
+        if bad is not None:
+            raise DataFileError(f"{where(bad[0])}: cam_R_m2c {bad[1]}")
+        for index, obj_id in enumerate(obj_ids):
+            if obj_id not in self.models_info:
+                self._require_model_info(obj_id, f"annotated in {where(index)}")
+        self._scene_poses_read[scene_id] = images, obj_ids, R, t
+        return images, obj_ids, R, t
 
     def scene_camera(self, scene_id: int) -> dict[int, dict]:
-        """{im_id: {"K": (3, 3), "depth_scale": float, ...raw fields}}."""
+        """{im_id: {"K": (3, 3), "depth_scale": float, ...raw fields}}, checked once per scene:
+        cam_K 9 finite numbers forming an intrinsic matrix (fx, fy > 0, last row 0 0 1),
+        depth_scale (when present) a finite number > 0."""
         if scene_id not in self._scene_camera:
             path = self.scene_path(scene_id) / "scene_camera.json"
-            cameras = {}
-            for im_key, entry in read_json(path).items():
-                K = np.asarray(_require(entry, "cam_K", f"{path}: image {im_key}"), dtype=np.float64)
-                cameras[int(im_key)] = {**entry, "K": K.reshape(3, 3)}
-            self._scene_camera[scene_id] = cameras
+            content = json_dict(read_json(path), str(path), "{im_id: {cam_K, depth_scale, ...}}")
+            keys = [id_key(key, str(path), "image id") for key in content]
+            entries = [json_dict(entry, f"{path}: image {im_id}", "a camera {cam_K, ...}")
+                       for im_id, entry in zip(keys, content.values())]
+            K = stacked_numbers([_require(entry, "cam_K", f"{path}: image {im_id}")
+                                 for im_id, entry in zip(keys, entries)],
+                                9, lambda i: f"{path}: image {keys[i]}: cam_K").reshape(-1, 3, 3)
+            bad = _first_bad_intrinsics(K)
+            if bad is not None:
+                raise DataFileError(f"{path}: image {keys[bad[0]]}: cam_K {bad[1]} ({K[bad[0]].ravel().tolist()})")
+            for im_id, entry in zip(keys, entries):
+                scale = entry.get("depth_scale", 1.0)
+                if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not np.isfinite(scale) \
+                        or scale <= 0:
+                    raise DataFileError(f"{path}: image {im_id}: depth_scale must be a finite number > 0, "
+                                        f"not {scale!r}")
+            self._scene_camera[scene_id] = {im_id: {**entry, "K": K[index]}
+                                            for index, (im_id, entry) in enumerate(zip(keys, entries))}
         return self._scene_camera[scene_id]
 
     def camera_K(self, scene_id: int, im_id: int) -> np.ndarray:
@@ -258,14 +407,25 @@ class BopDataset:
     # Targets -------------------------------------------------------------------------------
     @cached_property
     def targets(self) -> list[Target]:
+        """The targets file, checked once: a non-empty list of {scene_id, im_id, obj_id, inst_count}
+        with integer ids, inst_count >= 1 and every object in models_info."""
         raw = read_json(self.targets_path)
         if not isinstance(raw, list):
-            raise DataFileError(f"{self.targets_path}: expected a list of targets")
+            raise DataFileError(f"{self.targets_path}: expected a list of targets, found {type(raw).__name__}")
+        if not raw:
+            raise DataFileError(f"{self.targets_path}: the list of targets is empty (nothing to evaluate)")
         targets = []
         for index, entry in enumerate(raw):
             where = f"{self.targets_path}: target {index}"
-            targets.append(Target(int(_require(entry, "scene_id", where)), int(_require(entry, "im_id", where)),
-                                  int(_require(entry, "obj_id", where)), int(_require(entry, "inst_count", where))))
+            json_dict(entry, where, "a target {scene_id, im_id, obj_id, inst_count}")
+            count = _require(entry, "inst_count", where)
+            if isinstance(count, (int, float)) and not isinstance(count, bool) and count < 1:
+                raise DataFileError(f"{where}: inst_count must be at least 1, not {count}")
+            ids = [json_id(_require(entry, key, where), where, key)
+                   for key in ("scene_id", "im_id", "obj_id", "inst_count")]
+            if ids[2] not in self.models_info:
+                self._require_model_info(ids[2], f"a target in {where}")
+            targets.append(Target(*ids))
         return targets
 
     # Images and masks (lazy) ---------------------------------------------------------------

@@ -18,12 +18,23 @@ Python ``int()`` / ``float()`` on the field text, so the arrays equal the refere
 for bit. Real submissions contain malformed rows; each problem becomes a :class:`LoadIssue`
 (``path:line: what is wrong``). ``strict=True`` raises at the first one, ``strict=False`` skips
 the bad row, records the issue and counts it.
+
+Row problems (the row is skipped in lenient mode): a wrong number of fields; an id (scene_id,
+im_id, obj_id, inst_id) that is not an integer, is negative or does not fit in 64 bits; a score,
+time or weight that is not a finite number; R or t with the wrong count of values or a
+non-finite one; an R that is not a rotation; a negative weight; an obj_id outside
+``known_obj_ids``. File-level warnings (rows kept in lenient mode, an error in strict mode): one
+image with different times. What needs the dataset (rows for no target image, an ``inst_id``
+that is not a GT of its image) is checked by :mod:`bopdist_eval.evaluate.targets`; weights that
+are all 0 matter only to a weighted precision, which warns about them
+(:func:`bopdist_eval.evaluate.distribution.score_distribution`).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +42,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from bopdist_eval.data.checks import ROTATION_TOLERANCE, non_rotations
 from bopdist_eval.io import atomic_write_text
 
 if TYPE_CHECKING:  # pandas is only needed by PoseResults.to_dataframe
@@ -52,6 +64,8 @@ BOP19_COLUMNS: tuple[str, ...] = ("scene_id", "im_id", "obj_id", "score", "R", "
 DISTRIBUTION_COLUMNS: tuple[str, ...] = ("inst_id", "weight")
 # The reference toolkit's header test is a substring test on line 1; keep it identical.
 _BOP19_HEADER = ",".join(BOP19_COLUMNS)
+# What ``errors="surrogateescape"`` makes of bytes that are not UTF-8.
+_NOT_UTF8 = re.compile("[\udc80-\udcff]")
 
 
 @dataclass(frozen=True)
@@ -306,11 +320,28 @@ def _plural(count: int, noun: str) -> str:
     return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
 
 
-def _parse_int(text: str, column: str) -> int:
+# ids are stored as int64: a value beyond it is a row problem, not an OverflowError.
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+
+
+def _parse_id(text: str, column: str) -> int:
+    """A BOP id (scene_id, im_id, obj_id, inst_id = a gt_id): an integer >= 0 that fits int64."""
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
         raise _RowProblem(f"{column} is not an integer: {text!r}") from None
+    if 0 <= value <= _INT64_MAX:
+        return value
+    if _INT64_MIN <= value < 0:
+        raise _RowProblem(f"{column} must be >= 0, found {text!r}")
+    raise _RowProblem(f"{column} is out of range (beyond 64 bits): {text!r}")
+
+
+def _parse_weight(text: str) -> float:
+    value = _parse_float(text, "weight")
+    if value < 0:
+        raise _RowProblem(f"weight must be >= 0, found {text!r}")
+    return value
 
 
 def _parse_float(text: str, column: str) -> float:
@@ -385,13 +416,10 @@ def _rotation_problems(R: np.ndarray, tol: float) -> list[tuple[int, str]]:
     A rotation has R R^T = I (within ``tol``, max abs entry) and det(R) = +1; det < 0 is a
     reflection, which no rigid pose can be.
     """
-    if R.shape[0] == 0:
-        return []
-    deviation = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(R)
+    bad, deviation, det = non_rotations(R, tol)  # the readers' one rotation check (data/checks.py)
     problems = []
-    for index in np.flatnonzero((deviation > tol) | (det < 0)):
-        if deviation[index] > tol:
+    for index in bad:
+        if not deviation[index] <= tol:
             problem = f"R is not a rotation (max |R R^T - I| = {deviation[index]:.3g})"
         else:
             problem = f"R is not a rotation (det(R) = {det[index]:.3g}, a reflection)"
@@ -425,7 +453,7 @@ def read_results(
     *,
     strict: bool = True,
     known_obj_ids: Iterable[int] | None = None,
-    orthonormal_tol: float = 1e-3,
+    orthonormal_tol: float = ROTATION_TOLERANCE,
 ) -> PoseResults:
     """Read a BOP19 or distribution results CSV.
 
@@ -474,8 +502,13 @@ def read_results(
     line_no = 0
     try:
         # utf-8-sig: a BOM (spreadsheet exports) must not break the header test on line 1.
-        with open(path, encoding="utf-8-sig") as handle:
+        # surrogateescape: bytes that are not UTF-8 become lone surrogates, found per line below.
+        with open(path, encoding="utf-8-sig", errors="surrogateescape") as handle:
             for line_no, text in enumerate(handle, start=1):
+                if line_no == 1 and not text.isascii() and _NOT_UTF8.search(text):
+                    # Line 1 (a header or a row) of a file that is not text (a spreadsheet, gzip):
+                    # raise in both modes rather than skip every line of a binary file.
+                    raise UnicodeDecodeError("utf-8", b"", 0, 1, "line 1")
                 if line_no == 1 and _BOP19_HEADER in text:
                     columns = _header_columns(path_text, text)
                     inst_index = columns.index("inst_id") if "inst_id" in columns else None
@@ -484,6 +517,8 @@ def read_results(
                 if not text.strip():
                     continue
                 try:
+                    if not text.isascii() and _NOT_UTF8.search(text):
+                        raise _RowProblem("not UTF-8 text")
                     if _BOP19_HEADER in text:
                         raise _RowProblem("a header is only allowed on line 1")
                     fields = [part.strip() for part in text.split(",")]
@@ -496,16 +531,15 @@ def read_results(
                         raise _RowProblem(problem)
                     # Parsed in column order, so the message names the leftmost bad field.
                     row = (
-                        _parse_int(fields[0], "scene_id"),
-                        _parse_int(fields[1], "im_id"),
-                        _parse_int(fields[2], "obj_id"),
+                        _parse_id(fields[0], "scene_id"),
+                        _parse_id(fields[1], "im_id"),
+                        _parse_id(fields[2], "obj_id"),
                         _parse_float(fields[3], "score"),
                         _parse_vector(fields[4], "R", 9),
                         _parse_vector(fields[5], "t", 3),
                         _parse_float(fields[6], "time"),
-                        -1 if inst_index is None else _parse_int(fields[inst_index], "inst_id"),
-                        1.0 if weight_index is None
-                        else _parse_float(fields[weight_index], "weight"),
+                        -1 if inst_index is None else _parse_id(fields[inst_index], "inst_id"),
+                        1.0 if weight_index is None else _parse_weight(fields[weight_index]),
                     )
                     if known is not None and row[2] not in known:
                         raise _RowProblem(f"unknown obj_id {row[2]}")
@@ -528,7 +562,7 @@ def read_results(
         raise ResultsFileError(f"{path_text}: file not found") from None
     except UnicodeDecodeError:
         raise ResultsFileError.from_issue(
-            LoadIssue(path_text, line_no + 1, "not UTF-8 text")
+            LoadIssue(path_text, max(line_no, 1), "not UTF-8 text (is it a CSV file?)")
         ) from None
     except IsADirectoryError:
         raise ResultsFileError(f"{path_text}: is a directory, not a results file") from None
@@ -619,7 +653,8 @@ def write_results(
     Raises
     ------
     ValueError
-        If a value is NaN or infinite (the file could not be read back, by us or by BOP).
+        If a value is NaN or infinite, an id negative, or a weight negative (the file could not
+        be read back, by us or by BOP): e.g. ``distribution=True`` for results without inst_id.
     """
     if distribution is None:
         with_inst_id, with_weight = results.has_inst_id, results.has_weight
@@ -632,6 +667,17 @@ def write_results(
     for name, values in float_columns.items():
         if not np.all(np.isfinite(values)):
             raise ValueError(f"cannot write {results.name or 'results'}: {name} is not finite")
+    non_negative = {"scene_id": results.scene_id, "im_id": results.im_id, "obj_id": results.obj_id}
+    if with_inst_id:
+        non_negative["inst_id"] = results.inst_id
+    if with_weight:
+        non_negative["weight"] = results.weight
+    for name, values in non_negative.items():
+        if np.any(values < 0):
+            raise ValueError(
+                f"cannot write {results.name or 'results'}: {name} is negative on row "
+                f"{int(np.argmax(values < 0))} (ids and weights are >= 0)"
+            )
 
     header = list(BOP19_COLUMNS)
     if with_inst_id:

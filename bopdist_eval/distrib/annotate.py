@@ -63,6 +63,7 @@ import multiprocessing
 import os
 import tempfile
 import time
+import warnings
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
@@ -72,10 +73,12 @@ from typing import Iterable, Mapping
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bopdist_eval.data.checks import rigid_transforms
 from bopdist_eval.data.datasets import BopDataset, GTInstance
 from bopdist_eval.geometry.surface import sample_surface
 from bopdist_eval.geometry.symmetries import SymmetryParams, symmetric_copies, symmetry_transforms
-from bopdist_eval.io import DataFileError, atomic_write_json, atomic_write_text, read_json, rigid_transforms
+from bopdist_eval.io import (DataFileError, DataFileWarning, atomic_write_json, atomic_write_text, read_json,
+                             die_with_parent, remove_stale_temporaries)
 from bopdist_eval.metrics.pose_distances import PoseSet
 from bopdist_eval.render.camera import PixelWindow  # pure numpy: no GL context at import
 
@@ -980,6 +983,8 @@ _WORKER: dict = {}
 
 
 def _init_worker(state: dict) -> None:
+    if "parent_pid" in state:  # a killed run leaves no worker behind to race its rerun
+        die_with_parent(state["parent_pid"])
     _WORKER.clear()
     _WORKER.update(state)
 
@@ -1076,21 +1081,28 @@ def resolve_occlusion_source(dataset: BopDataset, scene_id: int, occlusion: str)
 
 
 def _scene_complete(path: Path, header: dict, scene_gt: Mapping[int, list[GTInstance]]) -> bool:
+    """Whether ``path`` holds the scene annotated with ``header`` (parameters, inputs) for every image.
+    A file that cannot be read (not JSON, no header or images) is annotated again with a
+    DataFileWarning naming it; one with another header (other parameters or inputs), silently."""
     if not path.exists():
         return False
     try:
         content = read_json(path)
-    except DataFileError:
+    except DataFileError as error:
+        warnings.warn(f"{error}: not a usable scene file, the scene is annotated again", DataFileWarning)
         return False
-    if not isinstance(content, dict) or content.get("header") != json.loads(json.dumps(header)):
+    if not isinstance(content, dict) or not isinstance(content.get("header"), dict) \
+            or not isinstance(content.get("images"), dict):
+        warnings.warn(f"{path}: not a scene file (an object with header and images), the scene is annotated again",
+                      DataFileWarning)
         return False
-    images = content.get("images")
-    if not isinstance(images, dict):
+    if content["header"] != json.loads(json.dumps(header)):
         return False
+    images = content["images"]
     for im_id, gts in scene_gt.items():
         entries = images.get(str(im_id))
-        if not isinstance(entries, list) or sorted(e.get("gt_id") for e in entries if isinstance(e, dict)) != \
-                [gt.gt_id for gt in gts]:
+        gt_ids = [e.get("gt_id") for e in entries if isinstance(e, dict)] if isinstance(entries, list) else [None]
+        if not all(type(gt_id) is int for gt_id in gt_ids) or sorted(gt_ids) != [gt.gt_id for gt in gts]:
             return False
     return True
 
@@ -1144,6 +1156,8 @@ def annotate_dataset(dataset: BopDataset, split: str | None = None, candidates_d
                                    model_hashes) for v in variants}
         folder = out_root / f"{scene_id:06d}"
         paths = {"indexed": folder / FILE_INDEXED, "poses": folder / FILE_POSES}
+        for path in paths.values():  # what a killed run left mid-write
+            remove_stale_temporaries(path)
         if resume and all(_scene_complete(paths[v], headers[v], dataset.scene_gt(scene_id)) for v in variants):
             summary.scenes_skipped.append(scene_id)
         else:
@@ -1166,7 +1180,8 @@ def annotate_dataset(dataset: BopDataset, split: str | None = None, candidates_d
         else:
             # spawn, not fork: a GL context of the caller (if any) is never inherited.
             state = {"dataset": (str(dataset.root), dataset.name, dataset.split, dataset.model_type),
-                     "candidates": candidate_sets, "params": params, "backend": backend, "table_dir": table_dir.name}
+                     "candidates": candidate_sets, "params": params, "backend": backend, "table_dir": table_dir.name,
+                     "parent_pid": os.getpid()}
             pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(state,))
             table_results = pool.imap_unordered(_table_task, table_tasks)
         blocks: dict[int, dict[int, np.ndarray]] = {o: {} for o in table_objects}
@@ -1207,6 +1222,7 @@ def annotate_dataset(dataset: BopDataset, split: str | None = None, candidates_d
             annotator.release()
         table_dir.cleanup()
     if write_stats:
+        remove_stale_temporaries(out_root / STATS_FILE)
         summary.stats = annotation_statistics(dataset, out_root, candidate_sets, scene_ids)
         summary.stats_path = atomic_write_json(out_root / STATS_FILE, summary.stats)
     summary.seconds = time.perf_counter() - start

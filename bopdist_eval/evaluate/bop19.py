@@ -16,7 +16,7 @@ import pandas as pd
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import PoseResults
 from bopdist_eval.evaluate.gt import GlobalSymmetryGT, GTSource
-from bopdist_eval.evaluate.targets import TargetImage, target_images
+from bopdist_eval.evaluate.targets import UNCHECKED, TargetImage, target_images, target_rows_issues
 from bopdist_eval.metrics.matching import MSPD_THRESHOLDS, MSSD_THRESHOLDS, greedy_match, recall
 from bopdist_eval.metrics.pose_distances import PoseDistance, PoseSet
 
@@ -152,7 +152,9 @@ def compute_errors(results: PoseResults, dataset: BopDataset, gt_source: GTSourc
                     raw = np.stack([matrix[:, groups == g].min(axis=1) for g in range(len(gts))], axis=1)
                     if metric == "mssd":
                         # As the reference: infinite error when the bounding spheres do not overlap.
-                        centre = np.linalg.norm(estimates.t[:, None, :] - np.stack([g.t for g in gts])[None], axis=2)
+                        with np.errstate(over="ignore"):  # an absurd t is just far: inf
+                            centre = np.linalg.norm(estimates.t[:, None, :] - np.stack([g.t for g in gts])[None],
+                                                    axis=2)
                         raw = np.where(centre < geometry.diameter, raw, np.inf)
                         errors[metric] = raw / geometry.diameter
                     else:
@@ -203,8 +205,11 @@ def score_errors(errors: list[ImageObjectErrors], images: list[TargetImage], par
 
 
 def score_bop19(results: PoseResults, dataset: BopDataset, gt_source: GTSource | None = None,
-                params: Bop19Params = Bop19Params()) -> Bop19Score:
-    """Score one results file under the BOP'19 protocol (recalls per threshold, AR)."""
+                params: Bop19Params = Bop19Params(), target_problem=UNCHECKED) -> Bop19Score:
+    """Score one results file under the BOP'19 protocol (recalls per threshold, AR).
+
+    target_problem: :func:`~bopdist_eval.evaluate.targets.check_target_rows`'s answer for these
+    results when the caller has it (recorded in ``issues``; default: computed here)."""
     start = time.perf_counter()
     gt_source = GlobalSymmetryGT(dataset) if gt_source is None else gt_source
     images = target_images(dataset, params.visib_gt_min)
@@ -212,5 +217,6 @@ def score_bop19(results: PoseResults, dataset: BopDataset, gt_source: GTSource |
     score = score_errors(errors, images, params, name=results.name, gt_name=gt_source.name)
     score.skipped_rows = results.skipped_rows
     score.issues = [str(issue) for issue in results.issues]
+    score.issues += target_rows_issues(results, dataset, target_problem)
     score.seconds = time.perf_counter() - start
     return score

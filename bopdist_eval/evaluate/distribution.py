@@ -17,7 +17,8 @@ import pandas as pd
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import PoseResults
 from bopdist_eval.evaluate.gt import GlobalSymmetryGT, GTSource
-from bopdist_eval.evaluate.targets import TargetImage, target_images
+from bopdist_eval.evaluate.targets import (UNCHECKED, TargetImage, inst_id_problems, target_images,
+                                           target_rows_issues)
 from bopdist_eval.metrics.distribution import curves_from_bins
 from bopdist_eval.metrics.matching import MSPD_THRESHOLDS, MSSD_THRESHOLDS
 from bopdist_eval.metrics.pose_distances import NearestBins, PoseDistance, PoseSet
@@ -175,8 +176,11 @@ def _assign_to_instances(results: PoseResults, rows: np.ndarray, gts, gt_sets, g
 
 def score_distribution(results: PoseResults, dataset: BopDataset, gt_source: GTSource | None = None,
                        params: DistributionParams = DistributionParams(),
-                       images: list[TargetImage] | None = None) -> DistributionScore:
-    """Precision/recall under MSD and MPD of a distribution results file (SPEC §6)."""
+                       images: list[TargetImage] | None = None, target_problem=UNCHECKED) -> DistributionScore:
+    """Precision/recall under MSD and MPD of a distribution results file (SPEC §6).
+
+    target_problem: :func:`~bopdist_eval.evaluate.targets.check_target_rows`'s answer for these
+    results when the caller has it (recorded in ``issues``; default: computed here)."""
     start = time.perf_counter()
     gt_source = GlobalSymmetryGT(dataset) if gt_source is None else gt_source
     images = target_images(dataset, params.visib_gt_min) if images is None else images
@@ -184,7 +188,7 @@ def score_distribution(results: PoseResults, dataset: BopDataset, gt_source: GTS
     for row, key in enumerate(zip(results.scene_id.tolist(), results.im_id.tolist(), results.obj_id.tolist())):
         by_image_object[key].append(row)
     width_factor = 640.0 / dataset.image_width
-    instances, ignored, pairs = [], 0, {}
+    instances, ignored, pairs, weightless = [], 0, {}, []
     for image in images:
         K = dataset.camera_K(image.scene_id, image.im_id)
         for obj_id in image.inst_counts:
@@ -201,10 +205,18 @@ def score_distribution(results: PoseResults, dataset: BopDataset, gt_source: GTS
                 mine = rows[owner == gt.gt_id]
                 predictions = PoseSet(results.R[mine], results.t[mine])
                 weights = results.weight[mine] if params.weighted else None
+                if weights is not None and len(mine) and not weights.any():
+                    weightless.append(f"scene {image.scene_id} image {image.im_id} gt {gt.gt_id}")
                 curves = instance_curves(predictions, gt_set, geometry, K, width_factor, params, weights, pairs)
                 instances.append(InstanceScore(image.scene_id, image.im_id, gt.gt_id, obj_id, len(mine),
                                                len(gt_set), curves))
+    issues = [str(i) for i in results.issues]
+    issues += target_rows_issues(results, dataset, target_problem) + inst_id_problems(results, images)
+    if weightless:
+        shown = ", ".join(weightless[:5]) + (f", ... ({len(weightless)} in all)" if len(weightless) > 5 else "")
+        issues.append(f"{results.path or results.name}: weighted precision: the hypotheses of "
+                      f"{len(weightless)} target instance(s) all have weight 0, their precision counts as 0 "
+                      f"({shown})")
     return DistributionScore(name=results.name, gt=gt_source.name, params=params, instances=instances,
                              ignored_hypotheses=ignored, skipped_rows=results.skipped_rows,
-                             issues=[str(i) for i in results.issues], seconds=time.perf_counter() - start,
-                             pairs=pairs)
+                             issues=issues, seconds=time.perf_counter() - start, pairs=pairs)

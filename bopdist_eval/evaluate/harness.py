@@ -14,14 +14,22 @@ then scores it with both protocols:
 
 Scores use the BOP-Distrib GT when the split has ``scene_gt_distrib.json`` files, else BOP's
 global symmetries; the JSONs say which. Resumable: each image's predictions are kept in
-``OUT/cache/`` as soon as they are made, and a rerun with the same config continues there.
+``OUT/cache/`` as soon as they are made (written atomically), and a rerun with the same config
+continues there; a killed run's rerun writes the same files as an uninterrupted run, but for the
+wall times (``time`` in predictions.csv and the cache, timing.json's seconds, the JSONs'
+``seconds``). A cache entry that cannot be used (not JSON, a missing or malformed field, another
+image's) is predicted again, with a :class:`~bopdist_eval.io.DataFileWarning` naming the file.
+A folder holding one of these files but no eval run's config.json (someone else's files) is
+refused (:func:`check_run_folder`); a rerun removes only the temporaries of its own files.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -34,7 +42,12 @@ from bopdist_eval.evaluate.bop19 import score_bop19
 from bopdist_eval.evaluate.distribution import DistributionParams, score_distribution
 from bopdist_eval.evaluate.gt import GlobalSymmetryGT
 from bopdist_eval.evaluate.targets import target_images
-from bopdist_eval.io import DataFileError, atomic_write_json, read_json
+from bopdist_eval.io import (DataFileError, DataFileWarning, atomic_write_json, read_json,
+                             remove_stale_temporaries)
+
+#: The files ``bopdist eval`` writes into its output folder (config.json first), and its cache folder.
+EVAL_OUTPUTS = ("predictions.csv", "distrib.json", "single.json", "config.json", "timing.json")
+CACHE_FOLDER = "cache"
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +167,40 @@ def default_gt_source(dataset: BopDataset, distrib_root: str | None = None):
     return GlobalSymmetryGT(dataset)
 
 
+def is_run_config(content) -> bool:
+    """Whether ``content`` (a parsed config.json) is the config.json of a ``bopdist eval`` run."""
+    return isinstance(content, dict) and {"method", "method_config", "dataset", "split", "harness"} <= set(content)
+
+
+def check_run_folder(out_dir: str | os.PathLike) -> None:
+    """Refuse an output folder holding files an eval run would replace that no eval run wrote.
+
+    A run writes its config.json before anything else (and never removes it), so a folder is an
+    eval run's, killed or finished, with or without a manifest (runs from before it), when its
+    config.json is one (:func:`is_run_config`; whether it is *this* run's is decided by
+    :func:`run_evaluation`). Elsewhere an existing predictions.csv, distrib.json, single.json,
+    timing.json, cache/ or config.json is someone else's: DataFileError
+    ``OUT/NAME: an existing file that bopdist eval did not write (OUT has no eval config.json); not replaced``.
+    """
+    out_dir = Path(out_dir)
+    config_path = out_dir / "config.json"
+    if config_path.is_file():
+        try:
+            content = read_json(config_path)
+        except DataFileError:
+            content = None
+        if is_run_config(content):
+            return
+        raise DataFileError(f"{config_path}: not the config.json of a bopdist eval run: not replaced; use another "
+                            "--out")
+    for name in (*EVAL_OUTPUTS, CACHE_FOLDER):
+        path = out_dir / name
+        if path.exists():
+            what = "folder" if path.is_dir() else "file"
+            raise DataFileError(f"{path}: an existing {what} that bopdist eval did not write ({out_dir} holds no eval "
+                                "config.json): not replaced; use another --out")
+
+
 def _check_prediction(prediction: PosePrediction, weights: np.ndarray, where: str) -> None:
     """A method's output must be n finite poses with n scores and n weights."""
     n = len(prediction.R)
@@ -195,6 +242,59 @@ def _predict_image(method: PoseDistributionMethod, dataset: BopDataset, image, b
             "crop_seconds": crops, "stages": stages}
 
 
+def _finite_numbers(value, count: int | None = None) -> bool:
+    """A JSON list of finite numbers (of ``count`` of them when given)."""
+    return (isinstance(value, list) and (count is None or len(value) == count)
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value))
+
+
+def record_problem(record, image) -> str | None:
+    """Why a cache record cannot stand for ``image``'s predictions (None: it can).
+
+    A record (what :func:`_predict_image` returns, as JSON) holds scene_id and im_id (the image's),
+    rows (obj_id and inst_id of a valid GT of the image, finite score and weight, R of 9 and t of 3
+    finite numbers), time, crop_seconds (one per valid GT) and stages (stage -> seconds).
+    """
+    if not isinstance(record, dict):
+        return f"expected a JSON object, found {type(record).__name__}"
+    missing = [key for key in ("scene_id", "im_id", "rows", "time", "crop_seconds", "stages") if key not in record]
+    if missing:
+        return f"no {', '.join(missing)}"
+    if (record["scene_id"], record["im_id"]) != (image.scene_id, image.im_id):
+        return f"holds scene {record['scene_id']!r}, image {record['im_id']!r}"
+    if not _finite_numbers([record["time"]]) or not _finite_numbers(record["crop_seconds"], int(image.valid.sum())):
+        return "time or crop_seconds malformed (one time per target instance)"
+    if not isinstance(record["stages"], dict) or not _finite_numbers(list(record["stages"].values())):
+        return "stages malformed"
+    instances = {(gt.gt_id, gt.obj_id) for gt in image.gts if image.valid[gt.gt_id]}
+    if not isinstance(record["rows"], list):
+        return "rows malformed"
+    for index, row in enumerate(record["rows"]):
+        if not isinstance(row, dict) or not (
+                (row.get("inst_id"), row.get("obj_id")) in instances
+                and _finite_numbers([row.get("score"), row.get("weight")])
+                and _finite_numbers(row.get("R"), 9) and _finite_numbers(row.get("t"), 3)):
+            return f"row {index} malformed (obj_id and inst_id of a target instance, finite score, weight, R[9], t[3])"
+    return None
+
+
+def cached_record(path: Path, image) -> dict | None:
+    """The cache record of ``image`` at ``path``, or None (with a DataFileWarning) when it cannot be used."""
+    try:
+        record = read_json(path)
+    except DataFileError as error:  # names the file (and line)
+        problem = str(error)
+    except OSError as error:
+        problem = f"{path}: {error.strerror}"
+    else:
+        problem = record_problem(record, image)
+        if problem is None:
+            return record
+        problem = f"{path}: {problem}"
+    warnings.warn(f"{problem}: unusable cache entry, the image is predicted again", DataFileWarning, stacklevel=2)
+    return None
+
+
 def _results(records: list[dict], name: str) -> PoseResults:
     rows = [(r["scene_id"], r["im_id"], r["time"], row) for r in records for row in r["rows"]]
     if not rows:
@@ -223,19 +323,24 @@ def run_evaluation(method: PoseDistributionMethod, dataset: BopDataset, out_dir:
               "split": dataset.split, "bop_path": str(dataset.root), "model_type": dataset.model_type,
               "harness": harness}
     config_path = out_dir / "config.json"
+    check_run_folder(out_dir)
     if config_path.exists() and read_json(config_path) != config:
         raise DataFileError(f"{config_path}: this folder holds a run with another configuration; "
                             "use another --out or delete it")
     images = target_images(dataset, params.distribution.visib_gt_min)
     # The boxes first: a run refused for its input leaves no config.json behind to block the fixed rerun.
     boxes = {s: _gt_boxes(dataset, s, params.box, params.gt_info_root) for s in sorted({i.scene_id for i in images})}
+    for name in EVAL_OUTPUTS:  # what a killed run left mid-write (only the temporaries of its own files)
+        remove_stale_temporaries(out_dir / name)
     atomic_write_json(config_path, config)
-    cache = out_dir / "cache"
+    cache = out_dir / CACHE_FOLDER
+    remove_stale_temporaries(cache, every_file=True)
     records, cached = [], 0
     for image in tqdm(images, desc=f"eval {method.name}", unit="img", disable=not progress):
         path = cache / f"{image.scene_id:06d}_{image.im_id:06d}.json"
-        if path.exists():
-            records.append(read_json(path))
+        record = cached_record(path, image) if path.exists() else None
+        if record is not None:
+            records.append(record)
             cached += 1
             continue
         record = _predict_image(method, dataset, image, boxes[image.scene_id][image.im_id])

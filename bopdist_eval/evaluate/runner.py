@@ -14,7 +14,9 @@ from bopdist_eval.data.results import read_results
 from bopdist_eval.evaluate.bop19 import Bop19Params, Bop19Score, score_bop19
 from bopdist_eval.evaluate.distribution import DistributionParams, DistributionScore, score_distribution
 from bopdist_eval.evaluate.gt import GlobalSymmetryGT
-from bopdist_eval.io import DataFileError, atomic_write_json, atomic_write_text
+from bopdist_eval.evaluate.targets import check_target_rows
+from bopdist_eval.io import (MANIFEST_NAME, DataFileError, atomic_write_json, atomic_write_text,
+                             incomplete_run_note, read_json, read_manifest, remove_stale_temporaries, write_manifest)
 
 _RESULT_NAME = re.compile(r"^(?P<method>[^_]+)_(?P<dataset>[^-_]+)-(?P<split>[^.]+)$")
 
@@ -36,20 +38,55 @@ class ResultName:
         return cls(match["method"], match["dataset"], match["split"])
 
 
-def expand_results_paths(paths) -> list[Path]:
-    """Files as given; a folder stands for the ``*.csv`` files in it (sorted)."""
-    out = []
+def scan_results_paths(paths) -> tuple[list[Path], list[str]]:
+    """Files as given; a folder stands for the ``*.csv`` results files in it (sorted), without the
+    hidden ones (``.X.csv.<random>.tmp.csv``: a temporary file left by a killed write) and those
+    the tool wrote there itself (listed in the folder's :data:`~bopdist_eval.io.MANIFEST_NAME`,
+    e.g. ``leaderboard.csv`` and the per-object tables of ``bopdist score DIR --out DIR2``).
+
+    Returns (paths, notes): one note per folder and reason, naming the files skipped, and one for a
+    folder whose manifest says the run writing there did not finish (a killed run: partial outputs).
+    """
+    out, notes = [], []
     for path in map(Path, paths):
         if path.is_dir():
-            found = sorted(path.glob("*.csv"))
+            found, hidden, own = [], [], []
+            manifest = read_manifest(path)
+            listed = set(manifest["files"]) if manifest else set()
+            for candidate in sorted(path.glob("*.csv")):
+                if candidate.name.startswith("."):
+                    hidden.append(candidate.name)
+                elif candidate.name in listed:
+                    own.append(candidate.name)
+                else:
+                    found.append(candidate)
+            folder_notes = []
+            incomplete = incomplete_run_note(path)
+            if incomplete:
+                folder_notes.append(incomplete)
+            if hidden:
+                folder_notes.append(f"{path}: skipped {', '.join(hidden)}: hidden files (e.g. temporary files left "
+                                    "by an interrupted run), not results files")
+            if own:
+                folder_notes.append(f"{path}: skipped {', '.join(own)}: outputs of "
+                                    f"{manifest.get('written_by', 'bopdist')} (listed in {path / MANIFEST_NAME}), "
+                                    "not results files")
             if not found:
-                raise DataFileError(f"{path}: folder holds no .csv results file")
+                # The notes say why each .csv was skipped; with nothing left they are the error's reason.
+                reasons = "; ".join(note.removeprefix(f"{path}: ") for note in folder_notes if note != incomplete)
+                raise DataFileError(f"{path}: folder holds no .csv results file" + (f" ({reasons})" if reasons else ""))
+            notes.extend(folder_notes)
             out.extend(found)
         elif path.exists():
             out.append(path)
         else:
             raise DataFileError(f"{path}: results file not found")
-    return out
+    return out, notes
+
+
+def expand_results_paths(paths) -> list[Path]:
+    """The results files of :func:`scan_results_paths` (without its notes)."""
+    return scan_results_paths(paths)[0]
 
 
 def score_files(paths, dataset: BopDataset, protocol: str = "bop19", strict: bool = True,
@@ -77,11 +114,14 @@ def compare_gt_sources(paths, dataset: BopDataset, gt_sources: dict, protocol: s
     scores_by_gt = {label: [] for label in gt_sources}
     for path in tqdm(list(paths), desc=f"scoring ({protocol})", unit="file", disable=not progress):
         results = read_results(path, strict=strict, known_obj_ids=set(dataset.obj_ids))
+        problem = check_target_rows(results, dataset, strict)  # strict: error; lenient: the scores' issue
         for label, gt_source in gt_sources.items():
             if protocol == "bop19":
-                scores_by_gt[label].append(score_bop19(results, dataset, gt_source, bop19_params))
+                scores_by_gt[label].append(score_bop19(results, dataset, gt_source, bop19_params,
+                                                       target_problem=problem))
             else:
-                scores_by_gt[label].append(score_distribution(results, dataset, gt_source, distribution_params))
+                scores_by_gt[label].append(score_distribution(results, dataset, gt_source, distribution_params,
+                                                              target_problem=problem))
     return scores_by_gt, side_by_side(scores_by_gt)
 
 
@@ -144,13 +184,83 @@ def write_score(score, out_json: Path) -> list[Path]:
     return [out_json, csv_path]
 
 
-def write_outputs(scores, board: pd.DataFrame, out: Path) -> list[Path]:
-    """One file: OUT.json + OUT.csv; several: OUT/ gets <name>.json (+ .csv) each and leaderboard.csv."""
+LEADERBOARD_NAME = "leaderboard.csv"
+
+#: The columns of the tables :func:`write_outputs` writes as leaderboard.csv (:func:`leaderboard`, with
+#: "dataset" for several datasets, and :func:`side_by_side`, as "NAME [GT label]"), besides AR_<METRIC>.
+_BOARD_COLUMNS = {"rank", "method", "dataset", "AR", "P_MPD", "R_MPD", "P_MSD", "R_MSD", "rank_score", "instances",
+                  "skipped_rows", "rank change"}
+
+
+def is_json_out(out: Path) -> bool:
+    """Whether ``--out`` names one JSON file (OUT.json, any case: M.JSON) rather than a folder."""
+    return Path(out).suffix.lower() == ".json"
+
+
+def is_leaderboard_header(columns: list[str]) -> bool:
+    """Whether a CSV header is one of a leaderboard.csv this tool writes (a user's ``method,rank_note`` is not)."""
+    names = [re.sub(r" \[[^\]]*\]$", "", column) for column in columns]
+    return ("method" in names and "rank" in names
+            and all(name in _BOARD_COLUMNS or re.fullmatch(r"AR_[A-Z]+", name) for name in names))
+
+
+def output_paths(names, out: Path) -> list[Path]:
+    """The files :func:`write_outputs` writes for results files named ``names`` (their stems): one
+    with ``OUT.json``: OUT.json, OUT.csv; else OUT/<name>.json, OUT/<name>.csv each, OUT/leaderboard.csv."""
     out = Path(out)
-    if len(scores) == 1 and out.suffix == ".json":
-        return write_score(scores[0], out)
-    written = []
-    for score in scores:
-        written += write_score(score, out / f"{score.name}.json")
-    written.append(atomic_write_text(out / "leaderboard.csv", board.to_csv(index=False)))
+    names = list(names)
+    if len(names) == 1 and is_json_out(out):
+        return [out, out.with_suffix(".csv")]
+    return [out / f"{name}{suffix}" for name in names for suffix in (".json", ".csv")] + [out / LEADERBOARD_NAME]
+
+
+def replaceable_output(path: Path) -> bool:
+    """Whether an existing file at an output path of :func:`write_outputs` is one this command wrote
+    (and may replace): listed in its folder's manifest, a score JSON, the per-object CSV beside
+    one, or a leaderboard with the columns this tool writes (outputs of runs from before the manifest)."""
+    path = Path(path)
+    manifest = read_manifest(path.parent)
+    if manifest is not None and path.name in manifest["files"]:
+        return True
+    if is_json_out(path):
+        return _is_score_json(path)
+    if path.name == LEADERBOARD_NAME:  # a leaderboard or a GT-source comparison table
+        with open(path, encoding="utf-8", errors="replace") as handle:
+            columns = handle.readline().rstrip("\r\n").split(",")
+        return is_leaderboard_header(columns)
+    return path.suffix == ".csv" and _is_score_json(path.with_suffix(".json"))
+
+
+def _is_score_json(path: Path) -> bool:
+    try:
+        content = read_json(path)
+    except (DataFileError, OSError, UnicodeDecodeError):
+        return False
+    return isinstance(content, dict) and ({"mspd", "mssd"} <= set(content) or {"mpd", "msd"} <= set(content))
+
+
+def write_outputs(scores, board: pd.DataFrame, out: Path, command: str = "score") -> list[Path]:
+    """One file: OUT.json + OUT.csv; several: OUT/ gets <name>.json (+ .csv) each and leaderboard.csv.
+
+    The folder's manifest (:data:`~bopdist_eval.io.MANIFEST_NAME`) lists these files, so that
+    ``bopdist score`` on that folder skips them, and says ``"complete": false`` until every file is
+    written; the leaderboard of an earlier run is removed first and the new one written last, so a
+    killed run never leaves new per-file scores beside a stale leaderboard. Temporary files a
+    killed run left for these outputs are removed.
+    """
+    out = Path(out)
+    planned = output_paths([score.name for score in scores], out)
+    folder = planned[0].parent
+    for path in [*planned, folder / MANIFEST_NAME]:
+        remove_stale_temporaries(path)
+    write_manifest(folder, command, [path.name for path in planned], complete=False)
+    if len(scores) == 1 and is_json_out(out):
+        written = write_score(scores[0], out)
+    else:
+        (out / LEADERBOARD_NAME).unlink(missing_ok=True)
+        written = []
+        for score in scores:
+            written += write_score(score, out / f"{score.name}.json")
+        written.append(atomic_write_text(out / LEADERBOARD_NAME, board.to_csv(index=False)))
+    write_manifest(folder, command, [path.name for path in planned], complete=True)
     return written

@@ -22,10 +22,12 @@ import io
 import itertools
 import json
 import os
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from bopdist_eval.io import DataFileError, atomic_write_json, atomic_write_text, read_json
+from bopdist_eval.io import (DataFileError, DataFileWarning, atomic_write_json, atomic_write_text, read_json,
+                             remove_stale_temporaries)
 
 #: The paper's values per parameter (Table III) and the defaults they vary around.
 PAPER_VALUES = {"k": [3, 4, 5, 6], "tau_corr": [0.60, 0.65, 0.70, 0.75, 0.80], "tau_dens": [5, 10, 15, 20],
@@ -82,8 +84,11 @@ def run_task(task: SweepTask) -> dict:
     dataset = BopDataset(task.bop_path, task.dataset, task.split, model_type=task.model_type)
     harness = dict(task.harness)
     harness["distribution"] = DistributionParams(**harness["distribution"])
-    summary = run_evaluation(method_instance(task.method, dict(task.params)), dataset, task.out_dir,
-                             EvalParams(**harness), progress=False)
+    try:
+        method = method_instance(task.method, dict(task.params))
+    except TypeError as error:  # a method without the grid's parameters: one line, not a traceback
+        raise DataFileError(f"--method {task.method}: {error} (a sweep sets {', '.join(DEFAULTS)})") from None
+    summary = run_evaluation(method, dataset, task.out_dir, EvalParams(**harness), progress=False)
     timing = read_json(Path(task.out_dir) / "timing.json")
     return {"P_MPD": summary.distrib["mpd"]["P"], "R_MPD": summary.distrib["mpd"]["R"],
             "P_MSD": summary.distrib["msd"]["P"], "R_MSD": summary.distrib["msd"]["R"],
@@ -91,6 +96,41 @@ def run_task(task: SweepTask) -> dict:
             "rank_score": summary.distrib.get("rank_score"), "hypotheses": summary.hypotheses,
             "seconds_per_crop": timing["seconds_per_crop"], "stages_per_crop": timing["stages_per_crop"],
             "gt": summary.gt}
+
+
+def check_sweep_folder(sweep_path: Path, header: dict) -> None:
+    """Refuse a folder whose sweep.json names another sweep (DataFileError). An unreadable sweep.json
+    (cut short, garbled, not an object) is rewritten from the configurations' own folders, each
+    guarded by its config.json: a DataFileWarning names it."""
+    if not sweep_path.exists():
+        return
+    try:
+        existing = read_json(sweep_path)
+    except DataFileError as error:
+        existing, problem = None, str(error)
+    else:
+        problem = None if isinstance(existing, dict) else f"{sweep_path}: expected a JSON object"
+    if problem is not None:
+        warnings.warn(f"{problem}: unusable, rewritten from the configurations' folders", DataFileWarning)
+        return
+    if {k: existing.get(k) for k in header} != header:
+        raise DataFileError(f"{sweep_path}: this folder holds another sweep; use another --out or delete it")
+
+
+def check_sweep_outputs(out_dir: str | os.PathLike, names) -> None:
+    """Refuse a sweep folder holding files the sweep would replace that no sweep wrote: a sweep.csv
+    without the sweep.json a sweep writes before it, or a configuration folder ``names`` (see
+    :func:`configuration_name`) that is not an eval run's (:func:`~bopdist_eval.evaluate.harness.check_run_folder`).
+    Whether an existing sweep.json is this sweep's is :func:`check_sweep_folder`'s to say."""
+    from bopdist_eval.evaluate.harness import check_run_folder
+
+    out_dir = Path(out_dir)
+    if (out_dir / "sweep.csv").exists() and not (out_dir / "sweep.json").exists():
+        raise DataFileError(f"{out_dir / 'sweep.csv'}: an existing file that bopdist sweep did not write ({out_dir} "
+                            "holds no sweep.json): not replaced; use another --out")
+    for name in names:
+        if (out_dir / name).exists():
+            check_run_folder(out_dir / name)
 
 
 def _execute(tasks: list[SweepTask], executor: str, workers: int, ray_address: str | None, progress: bool):
@@ -155,11 +195,11 @@ def run_sweep(method: str, base_params: dict, dataset, out_dir, grid: str = "pap
     header = {"method": method, "grid": grid, "values": values, "base_params": base_params, "dataset": dataset.name,
               "split": dataset.split, "bop_path": str(dataset.root)}
     sweep_path = out_dir / "sweep.json"
-    if sweep_path.exists():
-        existing = read_json(sweep_path)
-        if {k: existing.get(k) for k in header} != header:
-            raise DataFileError(f"{sweep_path}: this folder holds another sweep; use another --out or delete it")
     configs = grid_configurations(grid, values)
+    check_sweep_outputs(out_dir, [configuration_name(config) for config in configs])
+    check_sweep_folder(sweep_path, header)
+    for name in ("sweep.json", "sweep.csv"):  # what a killed run left mid-write
+        remove_stale_temporaries(out_dir / name)
     tasks = [SweepTask(method, {**base_params, **config}, str(dataset.root), dataset.name, dataset.split,
                        dataset.model_type, str(out_dir / configuration_name(config)),
                        json.loads(json.dumps(asdict(harness)))) for config in configs]

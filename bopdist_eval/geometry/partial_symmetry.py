@@ -49,7 +49,8 @@ from scipy.spatial import cKDTree
 from bopdist_eval.geometry.rotations import axis_angle_matrix
 from bopdist_eval.geometry.surface import sample_surface
 from bopdist_eval.geometry.symmetries import SymmetryParams, symmetry_transforms
-from bopdist_eval.io import DataFileError, atomic_write_text, number_list, read_json, rigid_transforms
+from bopdist_eval.data.checks import numbers, rigid_transforms
+from bopdist_eval.io import DataFileError, atomic_write_text, read_json
 
 CANDIDATES_FORMAT = "bopdist-candidates/1"
 REPORT_NAME = "symmetries_report.md"
@@ -1093,8 +1094,8 @@ def read_candidates(path: str | Path) -> Candidates:
             raise DataFileError(f"{where}: expected an object")
         if entry.get("type") not in ("discrete", "continuous"):
             raise DataFileError(f"{where}: type must be 'discrete' or 'continuous', got {entry.get('type')!r}")
-        number_list(entry.get("axis"), 3, f"{where}: axis")
-        number_list(entry.get("offset"), 3, f"{where}: offset")
+        numbers(entry.get("axis"), 3, f"{where}: axis")
+        numbers(entry.get("offset"), 3, f"{where}: offset")
         ids = entry.get("candidate_ids", [])
         if not isinstance(ids, list) or not all(isinstance(i, int) and 0 <= i < len(R) for i in ids):
             raise DataFileError(f"{where}: candidate_ids must be indices in 0..{len(R) - 1}")
@@ -1152,6 +1153,8 @@ def write_dataset_candidates(dataset, out_dir: str | Path | None = None, obj_ids
             raise DataFileError(f"{Path(dataset.models_dir) / 'models_info.json'}: obj_id {obj_id} has no diameter")
         try:
             mesh = dataset.mesh(obj_id)
+        except DataFileError:
+            raise  # already names the file and the line
         except (OSError, ValueError) as error:
             raise DataFileError(f"{mesh_file}: cannot read the mesh ({error})") from None
         try:

@@ -5,6 +5,18 @@ from __future__ import annotations
 import numpy as np
 
 
+def _finite_weights(weights) -> tuple[np.ndarray, float]:
+    """(n,) float64 weights and their sum; rescaled by their maximum only when the sum overflows
+    (finite weights near 1e308), so that a weighted precision is never inf / inf = NaN."""
+    weights = np.asarray(weights, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        total = weights.sum()
+    if not np.isfinite(total) and len(weights) and np.isfinite(weights).all():
+        weights = weights / weights.max()
+        total = weights.sum()
+    return weights, total
+
+
 def precision_recall_curves(nearest_gt: np.ndarray, nearest_prediction: np.ndarray,
                             thresholds: np.ndarray, weights: np.ndarray | None = None):
     """Per-threshold precision and recall of one instance.
@@ -22,8 +34,7 @@ def precision_recall_curves(nearest_gt: np.ndarray, nearest_prediction: np.ndarr
     if weights is None:
         precision = hits.mean(axis=1)
     else:
-        weights = np.asarray(weights, dtype=np.float64)
-        total = weights.sum()
+        weights, total = _finite_weights(weights)
         precision = (hits * weights[None]).sum(axis=1) / total if total > 0 else np.zeros(len(thresholds))
     recall = (nearest_prediction[None, :] < thresholds[:, None]).mean(axis=1)
     return precision, recall
@@ -45,8 +56,7 @@ def curves_from_bins(prediction_bins: np.ndarray, gt_bins: np.ndarray, threshold
     if weights is None:
         precision = hits.mean(axis=1)
     else:
-        weights = np.asarray(weights, dtype=np.float64)
-        total = weights.sum()
+        weights, total = _finite_weights(weights)
         precision = (hits * weights[None]).sum(axis=1) / total if total > 0 else np.zeros(threshold_count)
     recall = (gt_bins[None, :] <= levels).mean(axis=1)
     return precision, recall

@@ -25,6 +25,17 @@ _CHUNK_ELEMENTS = 262144
 _MARGIN = 1e-9
 # Vertex-pair budget per block of the float32 MPD bounds (per buffer: 2 * 4 bytes per element).
 _PAIR_ELEMENTS = 65536
+# Largest |coordinate| (mm or pixels) a pose may give for the float32 bounds: their squares and
+# sums stay far from float32 overflow (3.4e38), so the rounding allowances hold. A pose beyond it
+# (a finite but absurd t in a submission, a point at depth ~0) gets float64 bounds, or none
+# ("cannot prune"); such a pose is just a wrong pose and never changes the bounds of the others.
+_FLOAT32_LIMIT = 1e15
+# Probe coordinates (mm or px) beyond which the float32 bounds centre a pose set on its median rather
+# than its mean (a far pose would move the mean, and with it every pair's rounding allowance);
+# valid poses stay far below it, so their bounds keep the (cheaper) mean.
+_ROBUST_CENTRE_ABOVE = 1e6
+# Relative allowance of the float64 bounds for such poses (many times the float64 rounding).
+_FLOAT64_ALLOWANCE = 1e-12
 
 
 def _chunks(pair_count: int, point_count: int):
@@ -38,16 +49,19 @@ def max_surface_distance(R_a, t_a, R_b, t_b, points) -> np.ndarray:
 
     R_a, R_b: (K, 3, 3); t_a, t_b: (K, 3); points: (P, 3). Returns (K,).
     For exact results with fewer points pass the convex hull vertices (MSD is convex in x).
+    Never NaN: a distance that overflows float64 (|t| ~ 1e300) is inf.
     """
     R_a, t_a, R_b, t_b = (np.asarray(a, dtype=np.float64) for a in (R_a, t_a, R_b, t_b))
     points_T = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)
     out = np.empty(len(R_a))
-    for chunk in _chunks(len(R_a), len(points_T[0])):
-        # (R_a - R_b) x + (t_a - t_b), laid out (K, 3, P) so that the product runs in BLAS.
-        offsets = np.matmul(R_a[chunk] - R_b[chunk], points_T)
-        offsets += (t_a[chunk] - t_b[chunk])[:, :, None]
-        np.square(offsets, out=offsets)
-        out[chunk] = np.sqrt(offsets.sum(axis=1).max(axis=1))
+    with np.errstate(over="ignore"):  # an absurd t (|t| ~ 1e300): the distance is inf
+        for chunk in _chunks(len(R_a), len(points_T[0])):
+            # (R_a - R_b) x + (t_a - t_b), laid out (K, 3, P) so that the product runs in BLAS.
+            offsets = np.matmul(R_a[chunk] - R_b[chunk], points_T)
+            offsets += (t_a[chunk] - t_b[chunk])[:, :, None]
+            np.square(offsets, out=offsets)
+            out[chunk] = np.sqrt(offsets.sum(axis=1).max(axis=1))
+    out[np.isnan(out)] = np.inf  # only from NaN poses (given through the API; files cannot hold them)
     return out
 
 
@@ -57,11 +71,22 @@ def surface_distance_bounds(R_a, t_a, R_b, t_b, vertices_T32: np.ndarray, scale:
     R_a, R_b: (K, 3, 3); t_a, t_b: (K, 3); vertices_T32: (3, V) float32 hull vertices (exact MSD
     is attained there); scale: max |coordinate| of the vertices. Each displacement coordinate
     (R_a - R_b) x + (t_a - t_b) is computed with an error of at most ~5 eps32 (sum_j |A_ij| |x_j|
-    + |dt_i|) (8 eps is used), which widens both bounds; the rest is a relative 1e-6.
+    + |dt_i|) (8 eps is used), which widens both bounds; the rest is a relative 1e-6. Pairs whose
+    displacement may leave float32's safe range (|dt| or |A| x beyond ``_FLOAT32_LIMIT``) get no
+    bound: lower 0, upper inf.
     """
     A = R_a - R_b
     shift = t_a - t_b
     lower, upper = np.empty(len(A)), np.empty(len(A))
+    with np.errstate(invalid="ignore"):
+        safe = (np.abs(shift).max(axis=1, initial=0.0) + np.abs(A).sum(axis=2).max(axis=1, initial=0.0) * scale
+                <= _FLOAT32_LIMIT)
+    if not safe.all():
+        lower[~safe], upper[~safe] = 0.0, np.inf
+        if safe.any():
+            lower[safe], upper[safe] = surface_distance_bounds(R_a[safe], t_a[safe], R_b[safe], t_b[safe],
+                                                               vertices_T32, scale)
+        return lower, upper
     for chunk in _chunks(len(A), vertices_T32.shape[1]):
         offsets = np.matmul(A[chunk].astype(np.float32), vertices_T32)
         offsets += shift[chunk].astype(np.float32)[:, :, None]
@@ -96,18 +121,21 @@ def max_projective_distance(R_a, t_a, R_b, t_b, points, K) -> np.ndarray:
     """MPD: max_x ||pi_K(R_a x + t_a) - pi_K(R_b x + t_b)|| (pixels).
 
     R_a, R_b: (K, 3, 3); t_a, t_b: (K, 3); points: (P, 3) (all model points: MPD is not
-    convex in x); K: (3, 3). Returns (K,).
+    convex in x); K: (3, 3). Returns (K,). A pair whose projections float64 cannot compute (a
+    point at depth 0, an overflow from an absurd t: NaN) is infinitely far (inf), never NaN.
     """
     R_a, t_a, R_b, t_b = (np.asarray(a, dtype=np.float64) for a in (R_a, t_a, R_b, t_b))
     K = np.asarray(K, dtype=np.float64)
     points_T = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)
     out = np.empty(len(R_a))
-    for chunk in _chunks(len(R_a), 2 * len(points_T[0])):
-        image_a, _ = _image_coordinates(R_a[chunk], t_a[chunk], points_T, K)
-        image_b, _ = _image_coordinates(R_b[chunk], t_b[chunk], points_T, K)
-        image_a -= image_b
-        np.square(image_a, out=image_a)
-        out[chunk] = np.sqrt(image_a.sum(axis=1).max(axis=1))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for chunk in _chunks(len(R_a), 2 * len(points_T[0])):
+            image_a, _ = _image_coordinates(R_a[chunk], t_a[chunk], points_T, K)
+            image_b, _ = _image_coordinates(R_b[chunk], t_b[chunk], points_T, K)
+            image_a -= image_b
+            np.square(image_a, out=image_a)
+            out[chunk] = np.sqrt(image_a.sum(axis=1).max(axis=1))
+    out[np.isnan(out)] = np.inf
     return out
 
 
@@ -122,7 +150,8 @@ class VertexProjections:
     float64; the bounds account for the rounding), per cluster the bounding box of its pixels
     (C, 2) low and high, and ``pixel_error`` (a bound of the float32 error of every pixel
     coordinate, inf when a vertex is not in front of the camera) and ``depth_error`` (a
-    bound of the relative float32 error of every depth).
+    bound of the relative float32 error of every depth). A pose whose K R or K t leaves float32's
+    safe range (an absurd t) has ``pixel_error`` inf: its bounds are lower 0, upper inf.
     """
 
     def __init__(self, poses: "PoseSet", vertices: np.ndarray, starts: np.ndarray, K: np.ndarray):
@@ -164,28 +193,34 @@ class VertexProjections:
         self.used += len(todo)
         size, single = self.size, len(self.starts) == 1
         KR = np.matmul(self.K, self.poses.R[todo])  # (n, 3, 3)
-        Kt = self.poses.t[todo] @ self.K.T  # (n, 3)
+        with np.errstate(over="ignore", invalid="ignore"):
+            Kt = self.poses.t[todo] @ self.K.T  # (n, 3)
+            safe = (np.abs(Kt).max(axis=1) + np.abs(KR).sum(axis=2).max(axis=1) * self.vertex_scale
+                    <= _FLOAT32_LIMIT)
         affine = np.empty((len(todo), 3, 4), dtype=np.float32)
         affine[:, :, :3] = KR
+        # Unsafe poses get a placeholder K t (the object 1 m ahead); their bounds are never used.
+        Kt = np.where(safe[:, None], Kt, 1000.0 * self.K[:, 2])
         affine[:, :, 3] = Kt
         depth_min = np.empty(len(todo), dtype=np.float32)
         step = max(1, _PAIR_ELEMENTS // max(1, size))
-        for start in range(0, len(todo), step):
-            stop = min(start + step, len(todo))
-            rows, count = slice(first + start, first + stop), stop - start
-            homogeneous = np.matmul(affine[start:stop].reshape(3 * count, 4), self.vertices_T)
-            homogeneous = homogeneous.reshape(count, 3, size)
-            depths = self.depths[rows]
-            depths[...] = homogeneous[:, 2]
-            pixels = self.pixels[rows]
-            np.divide(homogeneous[:, :2], depths[:, None, :], out=pixels)
-            if single:
-                np.min(pixels, axis=2, keepdims=True, out=self.box_low[rows])
-                np.max(pixels, axis=2, keepdims=True, out=self.box_high[rows])
-            else:
-                np.minimum.reduceat(pixels, self.starts, axis=2, out=self.box_low[rows])
-                np.maximum.reduceat(pixels, self.starts, axis=2, out=self.box_high[rows])
-            np.min(depths, axis=1, out=depth_min[start:stop])
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a vertex at depth 0: inf
+            for start in range(0, len(todo), step):
+                stop = min(start + step, len(todo))
+                rows, count = slice(first + start, first + stop), stop - start
+                homogeneous = np.matmul(affine[start:stop].reshape(3 * count, 4), self.vertices_T)
+                homogeneous = homogeneous.reshape(count, 3, size)
+                depths = self.depths[rows]
+                depths[...] = homogeneous[:, 2]
+                pixels = self.pixels[rows]
+                np.divide(homogeneous[:, :2], depths[:, None, :], out=pixels)
+                if single:
+                    np.min(pixels, axis=2, keepdims=True, out=self.box_low[rows])
+                    np.max(pixels, axis=2, keepdims=True, out=self.box_high[rows])
+                else:
+                    np.minimum.reduceat(pixels, self.starts, axis=2, out=self.box_low[rows])
+                    np.maximum.reduceat(pixels, self.starts, axis=2, out=self.box_high[rows])
+                np.min(depths, axis=1, out=depth_min[start:stop])
         box_low, box_high = self.box_low[first: self.used], self.box_high[first: self.used]
         # Rounding of K R, K t, the vertices and the 4-term products: each homogeneous
         # coordinate is off by at most ~5 eps (sum_j |KR_ij| |x_j| + |Kt_i|); 8 eps is used.
@@ -193,10 +228,10 @@ class VertexProjections:
         depth_min = depth_min.astype(np.float64) - delta[:, 2]
         largest = np.maximum(-box_low.min(axis=(1, 2)), box_high.max(axis=(1, 2)))
         largest = largest.astype(np.float64) * (1 + 4 * _EPS32)  # max |pixel coordinate|
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             error = (delta[:, :2].max(axis=1) + largest * delta[:, 2]) / depth_min + 2 * _EPS32 * largest
-            self.depth_error[todo] = delta[:, 2] / depth_min + 2 * _EPS32
-        self.pixel_error[todo] = np.where(depth_min > 0, error, np.inf)
+            self.depth_error[todo] = np.where(safe, delta[:, 2] / depth_min + 2 * _EPS32, np.inf)
+        self.pixel_error[todo] = np.where((depth_min > 0) & safe, error, np.inf)
 
 
 def _cluster_max(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -292,6 +327,43 @@ def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjecti
     return lower, upper
 
 
+def _float32_safe(coords: np.ndarray) -> np.ndarray:
+    """(N, Q, D) probe coordinates -> (N,) bool: all finite and within ``_FLOAT32_LIMIT``."""
+    # One reduction in the usual case (every pose sane; NaN fails the comparison): the per-pose
+    # test runs only when some coordinate is out of range.
+    if coords.size == 0 or (coords.max() <= _FLOAT32_LIMIT and coords.min() >= -_FLOAT32_LIMIT):
+        return np.ones(len(coords), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        return np.all(np.abs(coords) <= _FLOAT32_LIMIT, axis=(1, 2))
+
+
+def _float64_bound(coords_a: np.ndarray, coords_b: np.ndarray) -> np.ndarray:
+    """Lower bounds (n, m) of MSD from finite camera coordinates of the probe points, in float64.
+
+    coords_a: (n, Q, 3), coords_b: (m, Q, 3). max_q ||a_q - b_q|| from the differences
+    themselves (scaled, so that no square overflows), less a relative allowance of
+    ``_FLOAT64_ALLOWANCE`` of the coordinates' magnitude for the float64 rounding of the probe
+    coordinates and of the exact evaluation. For the few poses with absurd coordinates only:
+    memory n * m * Q * 3, in row chunks.
+    """
+    out = np.empty((len(coords_a), len(coords_b)))
+    if out.size == 0:
+        return out
+    magnitude_b = _FLOAT64_ALLOWANCE * np.abs(coords_b).max(axis=(1, 2))
+    step = max(1, _CHUNK_ELEMENTS // max(1, coords_b[0].size * len(coords_b)))
+    largest = np.finfo(np.float64).max
+    with np.errstate(over="ignore", invalid="ignore"):
+        for start in range(0, len(coords_a), step):
+            rows = slice(start, start + step)
+            diff = coords_a[rows, None] - coords_b[None]  # (k, m, Q, 3); inf where it overflows
+            scale = np.abs(diff).max(axis=3)
+            norm = scale * np.sqrt(np.square(diff / np.where(scale > 0, scale, 1.0)[..., None]).sum(axis=3))
+            distance = np.minimum(np.where(np.isinf(scale), np.inf, norm).max(axis=2), largest)
+            magnitude_a = _FLOAT64_ALLOWANCE * np.abs(coords_a[rows]).max(axis=(1, 2))
+            out[rows] = distance * (1 - _FLOAT64_ALLOWANCE) - magnitude_a[:, None] - magnitude_b[None]
+    return np.fmax(out, 0.0)  # fmax: a NaN (a NaN pose given through the API) is no bound: 0
+
+
 @dataclass(frozen=True)
 class PoseSet:
     """A set of poses: R (N, 3, 3), t (N, 3) in mm."""
@@ -327,33 +399,58 @@ class PoseDistance:
         if self.metric == "msd":
             camera = np.matmul(poses.R, probe_T) + poses.t[:, :, None]
             return np.ascontiguousarray(np.swapaxes(camera, 1, 2))
-        image, _ = _image_coordinates(poses.R, poses.t, probe_T, self.K)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # depth 0, absurd t
+            image, _ = _image_coordinates(poses.R, poses.t, probe_T, self.K)
         return np.ascontiguousarray(np.swapaxes(image, 1, 2))
 
     def lower_bound(self, a: PoseSet, b: PoseSet) -> np.ndarray:
         """A lower bound of the distance for every pair: (N, M), from the probe points.
 
-        max_q ||a_q - b_q||^2 expanded as |a_q|^2 + |b_q|^2 - 2 a_q . b_q so that the cross
-        terms run as matrix products, in float32; coordinates are centred per probe point
-        first, and an allowance for the float32 rounding (16 eps (max |a|^2 + max |b|^2))
-        is subtracted, so the bound never exceeds the true distance.
+        Poses whose probe coordinates stay within ``_FLOAT32_LIMIT`` are bounded together in
+        float32 (:meth:`_float32_bound`). A pair with a pose beyond it (a finite but absurd t, a
+        probe point at depth ~0) is bounded on its own in float64 (MSD, :func:`_float64_bound`)
+        or not at all (MPD: 0), so that such a pose never weakens, or breaks, the other pairs.
         """
         coords_a, coords_b = self._probe_coordinates(a), self._probe_coordinates(b)
+        self.bound_pairs += len(a) * len(b)
+        safe_a, safe_b = _float32_safe(coords_a), _float32_safe(coords_b)
+        if safe_a.all() and safe_b.all():
+            return self._float32_bound(coords_a, coords_b)
+        out = np.zeros((len(a), len(b)))
+        if safe_a.any() and safe_b.any():
+            out[np.ix_(safe_a, safe_b)] = self._float32_bound(coords_a[safe_a], coords_b[safe_b])
+        if self.metric == "msd":
+            out[~safe_a] = _float64_bound(coords_a[~safe_a], coords_b)
+            out[np.ix_(safe_a, ~safe_b)] = _float64_bound(coords_a[safe_a], coords_b[~safe_b])
+        return out
+
+    @staticmethod
+    def _float32_bound(coords_a: np.ndarray, coords_b: np.ndarray) -> np.ndarray:
+        """Lower bounds (N, M) from probe coordinates (N, Q, D), (M, Q, D) within ``_FLOAT32_LIMIT``.
+
+        max_q ||a_q - b_q||^2 expanded as |a_q|^2 + |b_q|^2 - 2 a_q . b_q so that the cross
+        terms run as matrix products, in float32; coordinates are centred per probe point
+        first (on their mean, or on their median when some are beyond ``_ROBUST_CENTRE_ABOVE``,
+        so that a few far poses do not move the centre away from the others), and an allowance for the float32 rounding of each pair,
+        16 eps (max_q |a_q|^2 + max_q |b_q|^2), is subtracted, so the bound never exceeds the
+        true distance. (Per pair: a far pose weakens only its own bounds.)
+        """
         centre = coords_a.mean(axis=0, keepdims=True)
+        if np.abs(coords_a).max(initial=0.0) > _ROBUST_CENTRE_ABOVE:  # a far pose would drag the mean along
+            centre = np.median(coords_a, axis=0, keepdims=True)
         coords_a, coords_b = coords_a - centre, coords_b - centre
         norms_a = np.square(coords_a).sum(axis=2)  # (N, Q)
         norms_b = np.square(coords_b).sum(axis=2)  # (M, Q)
         coords_a, coords_b = coords_a.astype(np.float32), coords_b.astype(np.float32)
         norms_a32, norms_b32 = norms_a.astype(np.float32), norms_b.astype(np.float32)
-        squared = np.full((len(a), len(b)), -np.inf, dtype=np.float32)
+        squared = np.full((len(coords_a), len(coords_b)), -np.inf, dtype=np.float32)
         for q in range(coords_a.shape[1]):
             term = coords_a[:, q] @ coords_b[:, q].T
             term *= -2.0
             term += norms_a32[:, q, None]
             term += norms_b32[None, :, q]
             np.maximum(squared, term, out=squared)
-        allowance = 16 * _EPS32 * (norms_a.max() + norms_b.max())
-        self.bound_pairs += squared.size
+        allowance = 16 * _EPS32 * (norms_a.max(axis=1)[:, None] + norms_b.max(axis=1)[None, :])
         return np.sqrt(np.maximum(squared.astype(np.float64) - allowance, 0.0))
 
     def exact(self, a: PoseSet, b: PoseSet, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -35,7 +36,8 @@ from typing import Iterable
 import numpy as np
 
 from bopdist_eval.data.datasets import BopDataset, GTInstance
-from bopdist_eval.io import DataFileError, atomic_write_bytes, atomic_write_text, read_json
+from bopdist_eval.io import (DataFileError, DataFileWarning, atomic_write_bytes, atomic_write_text, read_json,
+                             remove_stale_temporaries)
 from bopdist_eval.render.camera import PixelWindow, project_points
 from bopdist_eval.render.renderer import Renderer
 
@@ -283,13 +285,28 @@ def default_out_root(dataset: BopDataset) -> Path:
     return dataset.path / f"{dataset.params.split_dir(dataset.split)}_gtinfo"
 
 
-def _scene_complete(scene_out: Path, scene_gt: dict[int, list[GTInstance]], im_ids: Iterable[int]) -> bool:
-    info_path = scene_out / "scene_gt_info.json"
+def _written_info(info_path: Path, warn: bool = True) -> dict | None:
+    """The scene_gt_info.json an earlier run wrote (a JSON object), or None when there is none; one that
+    cannot be read is ignored (the scene is computed again), with a DataFileWarning naming it if ``warn``."""
     if not info_path.exists():
-        return False
+        return None
     try:
         written = read_json(info_path)
-    except DataFileError:
+    except DataFileError as error:
+        problem = str(error)
+    else:
+        if isinstance(written, dict) and all(isinstance(entries, list) for entries in written.values()):
+            return written
+        problem = f"{info_path}: expected an object of image id -> list of entries"
+    if warn:
+        warnings.warn(f"{problem}: not a usable output of an earlier run, the scene is computed again",
+                      DataFileWarning)
+    return None
+
+
+def _scene_complete(scene_out: Path, scene_gt: dict[int, list[GTInstance]], im_ids: Iterable[int]) -> bool:
+    written = _written_info(scene_out / "scene_gt_info.json")
+    if written is None:
         return False
     for im_id in im_ids:
         entries = written.get(str(im_id))
@@ -325,7 +342,8 @@ def write_gt_info(dataset: BopDataset, out_root: str | os.PathLike | None = None
     for scene_id in scene_ids:
         if not dataset.scene_path(scene_id).is_dir():
             raise DataFileError(f"{dataset.scene_path(scene_id)}: scene folder not found")
-        scene_gt = dataset.scene_gt(scene_id)
+        scene_gt = dataset.scene_gt(scene_id, with_info=False)  # the old scene_gt_info.json is what this rewrites
+        dataset.scene_camera(scene_id)  # read (and checked) now: a bad camera stops the run before it renders
         images = sorted(im for im in scene_gt if wanted_images is None or im in wanted_images)
         scene_out = out_root / f"{scene_id:06d}"
         if not overwrite and _scene_complete(scene_out, scene_gt, images):
@@ -347,6 +365,8 @@ def write_gt_info(dataset: BopDataset, out_root: str | os.PathLike | None = None
                 scene_out = out_root / f"{scene_id:06d}"
                 for folder in ("mask", "mask_visib"):
                     (scene_out / folder).mkdir(parents=True, exist_ok=True)
+                    remove_stale_temporaries(scene_out / folder, every_file=True)  # a killed run's
+                remove_stale_temporaries(scene_out / "scene_gt_info.json")
                 scene_info = {}
                 for im_id in images:
                     size = image_size(dataset, scene_id, im_id)
@@ -370,12 +390,13 @@ def write_gt_info(dataset: BopDataset, out_root: str | os.PathLike | None = None
                     summary.instances += len(result.infos)
                     bar.update(1)
                 info_path = scene_out / "scene_gt_info.json"
-                if wanted_images is not None and info_path.exists():
+                if wanted_images is not None:  # keep the other images' entries (of a readable file)
+                    previous = _written_info(info_path, warn=overwrite) or {}  # else: warned above
                     try:
-                        previous = {int(key): value for key, value in read_json(info_path).items()}
-                    except (DataFileError, ValueError, AttributeError):
-                        previous = {}
-                    scene_info = {**previous, **scene_info}
+                        scene_info = {**{int(key): value for key, value in previous.items()}, **scene_info}
+                    except ValueError:
+                        warnings.warn(f"{info_path}: a key is not an image id; its entries are not kept",
+                                      DataFileWarning)
                 atomic_write_text(info_path, scene_gt_info_text(scene_info))  # last: marks the scene done
                 summary.scenes_written.append(scene_id)
     finally:

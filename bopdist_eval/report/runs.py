@@ -29,6 +29,31 @@ from bopdist_eval.io import DataFileError, atomic_write_text, read_json
 
 #: Instance columns of a per-instance table (means over the thresholds).
 INSTANCE_METRICS = ("P_MPD", "R_MPD", "P_MSD", "R_MSD")
+INSTANCE_COLUMNS = ("scene_id", "im_id", "gt_id", "obj_id", "predictions", "gt_poses", *INSTANCE_METRICS, "visib_fract")
+
+
+def _cached_instance_table(path: Path) -> pd.DataFrame | None:
+    """A cached per-instance table (:meth:`RunScorer.instance_table`), or None with a DataFileWarning
+    naming it when it cannot be used (cut short, garbled, other columns, non-numbers)."""
+    from bopdist_eval.io import DataFileWarning
+
+    try:
+        table = pd.read_csv(path)
+        ids = ["scene_id", "im_id", "gt_id", "obj_id", "predictions", "gt_poses"]
+        if tuple(table.columns) != INSTANCE_COLUMNS:
+            problem = f"columns {', '.join(map(str, table.columns))}"
+        elif len(table) and not all(pd.api.types.is_numeric_dtype(table[c]) for c in INSTANCE_COLUMNS):
+            problem = "a value that is not a number"
+        elif table[ids].isna().to_numpy().any() or not path.read_bytes().endswith(b"\n"):
+            problem = "cut short"  # written atomically: only damage from outside cuts it
+        else:
+            problem = None
+    except (ValueError, OSError, UnicodeDecodeError, pd.errors.ParserError) as error:  # EmptyDataError: ValueError
+        problem = f"{type(error).__name__}: {error}"
+    if problem is None:
+        return table
+    warnings.warn(f"{path}: unusable cache entry ({problem}); the run is scored again", DataFileWarning)
+    return None
 
 
 @dataclass
@@ -214,7 +239,9 @@ class InstanceScorer:
         P_MPD, R_MPD, P_MSD, R_MSD (means over the thresholds), visib_fract."""
         cache = self._cache_path(run)
         if cache is not None and cache.exists():
-            return pd.read_csv(cache)
+            cached = _cached_instance_table(cache)
+            if cached is not None:
+                return cached
         dataset = self.dataset(run)
         score = score_distribution(self.results(run), dataset, self.gt_source(run), self.distribution_params(run))
         table = score.per_instance()

@@ -32,6 +32,7 @@ import multiprocessing
 import os
 import shutil
 import struct
+import warnings
 import zlib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -39,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from bopdist_eval.data.datasets import GTInstance
-from bopdist_eval.io import DataFileError, atomic_write_json, atomic_write_text, read_json
+from bopdist_eval.io import (DataFileError, DataFileWarning, atomic_write_json, atomic_write_text, read_json,
+                             die_with_parent, remove_stale_temporaries)
 from bopdist_eval.synth.scenes import (Placement, ScatterSceneParams, TableSceneParams, resting_orientations,
                                        scatter_layout, table_camera, table_layout, to_camera)
 
@@ -268,9 +270,10 @@ def _write_image_file(path: Path, data: bytes) -> None:
     """Writes an image file of a scene: to a temporary name, renamed (never a truncated file), no fsync.
 
     Durability comes per scene: :func:`_write_scene` syncs the file system once before it writes
-    the scene's JSON files, ``scene_gt_info.json`` last.
+    the scene's JSON files, ``scene_gt_info.json`` last. The temporary name holds the process id: a
+    worker left running by a killed run, finishing its scene, never shares one with the rerun.
     """
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as handle:
         handle.write(data)
     os.replace(tmp, path)
@@ -331,6 +334,8 @@ def _distractor_meshes() -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def _init_worker(state: dict) -> None:
+    if "parent_pid" in state:  # a killed run leaves no worker behind to race its rerun
+        die_with_parent(state["parent_pid"])
     _WORKER.clear()
     _WORKER.update(state)
 
@@ -400,6 +405,8 @@ def _write_scene(task: tuple[str, int]) -> tuple[str, int, int]:
     bank = noise_bank(seed, params.width, params.height)
     for folder in ("rgb", "depth", "mask", "mask_visib"):
         (scene_dir / folder).mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(scene_dir / folder, every_file=True)  # what a killed run left mid-write
+    remove_stale_temporaries(scene_dir, every_file=True)
     if split == "test":
         layout = table_layout(layout_rng, vertices, rests, params.table)
         light_world = layout_rng.normal(size=3) * [0.5, 0.5, 0.2] + [0.0, 0.0, 1.0]
@@ -457,12 +464,21 @@ def _write_scene(task: tuple[str, int]) -> tuple[str, int, int]:
 
 
 def _scene_complete(scene_dir: Path, images: int) -> bool:
-    if not (scene_dir / "scene_gt_info.json").exists():
+    """Whether the scene's scene_gt_info.json (written last) holds its ``images`` images; one that cannot
+    be read is rendered again with a DataFileWarning naming it."""
+    path = scene_dir / "scene_gt_info.json"
+    if not path.exists():
         return False
     try:
-        return len(read_json(scene_dir / "scene_gt_info.json")) == images
-    except DataFileError:
-        return False
+        content = read_json(path)
+    except DataFileError as error:
+        problem = str(error)
+    else:
+        if isinstance(content, dict):
+            return len(content) == images
+        problem = f"{path}: expected an object of image id -> entries"
+    warnings.warn(f"{problem}: not a usable output of an earlier run, the scene is rendered again", DataFileWarning)
+    return False
 
 
 def test_targets(dataset_path: Path, split: str = "test", visib_fract_min: float = 0.1) -> list[dict]:
@@ -484,18 +500,24 @@ def test_targets(dataset_path: Path, split: str = "test", visib_fract_min: float
 
 def _prepare_models(path: Path, models_dir: Path | None, obj_ids: tuple[int, ...] | None = None) -> None:
     """Writes the procedural objects, or copies a BOP model folder (only ``obj_ids`` when given)
-    to ``models/`` (once)."""
-    if (path / "models" / "models_info.json").exists():
-        return
+    to ``models/`` (once: a copy appears whole, renamed into place; the procedural objects are
+    complete when ``synth_objects.json``, written last, exists)."""
     if models_dir is None:
         from bopdist_eval.synth.objects import write_models
 
-        write_models(path)
+        if not (path / "synth_objects.json").exists():
+            for folder in (path / "models", path / "models_eval"):
+                remove_stale_temporaries(folder, every_file=True)
+            write_models(path)
+        return
+    if (path / "models" / "models_info.json").exists():
         return
     models_dir = Path(models_dir)
     if not (models_dir / "models_info.json").exists():
         raise DataFileError(f"{models_dir}: no models_info.json (expected a BOP model folder)")
-    info = read_json(models_dir / "models_info.json")
+    from bopdist_eval.data.models import read_models_info
+
+    info = {str(k): v for k, v in read_models_info(models_dir / "models_info.json").items()}  # checked
     chosen = sorted(int(k) for k in info) if obj_ids is None else sorted(int(o) for o in obj_ids)
     missing = [o for o in chosen if str(o) not in info or not (models_dir / f"obj_{o:06d}.ply").exists()]
     if missing:
@@ -518,7 +540,8 @@ def generate_dataset(bop_root: str | os.PathLike, preset: str | SynthPreset = "d
 
     models_dir: a BOP model folder (``obj_XXXXXX.ply`` + ``models_info.json``) to render instead
     of the procedural objects; obj_ids: only these objects of it. Rerunning resumes; a rerun with another preset, seed, model
-    folder or parameters into the same folder is refused (DataFileError) rather than mixed.
+    folder or parameters into the same folder is refused (DataFileError) rather than mixed, and so
+    is an existing, non-empty ``bop_root/name`` without ``synth_dataset.json`` (e.g. a real dataset).
     """
     import time
 
@@ -538,8 +561,16 @@ def generate_dataset(bop_root: str | os.PathLike, preset: str | SynthPreset = "d
             raise ValueError("obj_ids selects models of a BOP model folder (models_dir)")
         config["objects"] = sorted(int(o) for o in obj_ids)
     config_path = path / "synth_dataset.json"
+    remove_stale_temporaries(config_path)  # a run killed while writing it left only this
+    if not config_path.exists() and any(path.iterdir()):
+        raise DataFileError(f"{path}: an existing folder that is not a synth dataset (no synth_dataset.json): "
+                            "nothing written into it; give another --out or --name")
+    remove_stale_temporaries(path, every_file=True)  # what a killed run left mid-write (targets, ...)
     if config_path.exists():
         existing = read_json(config_path)
+        if not isinstance(existing, dict):
+            raise DataFileError(f"{config_path}: not a synth_dataset.json (a JSON object); use another --out or "
+                                "delete it")
         if existing != config:
             changed = sorted(k for k in config if existing.get(k) != config[k])
             raise DataFileError(f"{config_path}: the folder holds a dataset made with other settings "
@@ -572,7 +603,7 @@ def generate_dataset(bop_root: str | os.PathLike, preset: str | SynthPreset = "d
         results = map(_write_scene, tasks)
     else:
         # spawn, not fork: a GL context of the caller (if any) must not be shared with the workers.
-        state = {key: value for key, value in _WORKER.items() if key != "renderer"}
+        state = {key: value for key, value in _WORKER.items() if key != "renderer"} | {"parent_pid": os.getpid()}
         pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(state,))
         results = pool.imap_unordered(_write_scene, tasks)
     try:

@@ -27,6 +27,8 @@ import hashlib
 import json
 import os
 import time
+import warnings
+import zipfile
 from dataclasses import asdict, fields
 from pathlib import Path
 
@@ -34,7 +36,7 @@ import numpy as np
 
 from bopdist_eval.evaluate.harness import CropRequest, PosePrediction
 from bopdist_eval.geometry.surface import sample_surface
-from bopdist_eval.io import DataFileError
+from bopdist_eval.io import DataFileError, DataFileWarning
 from methods import register
 from methods.corr2distrib.crops import crop_camera, warp
 from methods.corr2distrib.inference import (Correspondences, InferenceParams, PointSet, Stage1Output,
@@ -43,6 +45,13 @@ from methods.corr2distrib.inference import (Correspondences, InferenceParams, Po
 #: The bundled checkpoint: the ``cpu`` preset trained on the synthetic dataset (``make train``).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "synth-cpu.pt"
 DEFAULT_CACHE = "results/cache/corr2distrib-stage1"
+#: What reading a cache entry (.npz) raises when it is cut short, garbled or not one of ours.
+UNREADABLE_ENTRY = (OSError, KeyError, ValueError, EOFError, TypeError, zipfile.BadZipFile)
+
+
+def _unusable_entry(path: Path, stage: str, error: Exception) -> None:
+    warnings.warn(f"{path}: unusable {stage} cache entry ({type(error).__name__}: {error}); computed again",
+                  DataFileWarning, stacklevel=3)
 
 
 @register("corr2distrib")
@@ -144,9 +153,12 @@ class Corr2Distrib:
             try:
                 with np.load(path) as stored:
                     mask, descriptors, frames = stored["mask"], stored["descriptors"], stored["frames"]
+                if not (mask.ndim == 2 and descriptors.shape[:2] == frames.shape[:2] == mask.shape
+                        and descriptors.ndim == 3 and frames.shape[2:] == (3, 3)):
+                    raise ValueError(f"arrays of shapes {mask.shape}, {descriptors.shape}, {frames.shape}")
                 return Stage1Output(mask, descriptors, frames, camera.K), True
-            except (OSError, KeyError, ValueError):
-                pass  # an unreadable entry is recomputed and replaced
+            except UNREADABLE_ENTRY as error:
+                _unusable_entry(path, "stage-1", error)  # recomputed and replaced below
         crop = warp(request.image, camera)
         mask, _, descriptors, frames = self.model.forward(crop)
         mask, descriptors, frames = (a.astype(np.float16) for a in (mask, descriptors, frames))
@@ -178,11 +190,12 @@ class Corr2Distrib:
                 with np.load(path) as stored:
                     row, point = stored["row"], stored["point"]
                     mask_pixel, normaliser = stored["mask_pixel"], stored["log_normaliser"]
-                if (len(row) == len(point) and len(mask_pixel) == len(normaliser)
+                if not (len(row) == len(point) and len(mask_pixel) == len(normaliser)
                         and (len(row) == 0 or (row.max() < len(mask_pixel) and point.max() < len(points)))):
-                    return Correspondences.from_arrays(row, point, mask_pixel, normaliser, stage1.width), True
-            except (OSError, KeyError, ValueError):
-                pass  # an unreadable entry is recomputed and replaced
+                    raise ValueError("indices out of range")
+                return Correspondences.from_arrays(row, point, mask_pixel, normaliser, stage1.width), True
+            except UNREADABLE_ENTRY as error:
+                _unusable_entry(path, "stage-2", error)  # recomputed and replaced below
         matches = find_correspondences(stage1, points, self._stage2_params())
         if path is not None:
             small = np.uint16 if max(len(matches.mask_pixel), len(points)) <= 65536 else np.int32

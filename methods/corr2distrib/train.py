@@ -34,7 +34,7 @@ from torch.nn import functional as F
 
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.geometry.surface import sample_surface
-from bopdist_eval.io import DataFileError, atomic_path, atomic_write_text
+from bopdist_eval.io import DataFileError, atomic_path, atomic_write_text, check_output_folder, check_outputs
 from methods.corr2distrib.data import CropParams, CropSet, prepare_crops
 from methods.corr2distrib.model import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build_networks, file_sha256,
                                         load_checkpoint)
@@ -423,6 +423,12 @@ def run_cli(args) -> int:
         raise DataFileError(f"bopdist train corr2distrib: {error}") from None
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
     out = args.out or Path("results") / "train" / f"corr2distrib_{args.dataset}_{args.preset}"
+    # A run continued from a checkpoint (init) never writes over it, nor installs over it.
+    outputs = [out / name for name in ("last.pt", "model.pt", "losses.csv", "losses.png", "train_summary.txt")]
+    check_output_folder(out, "--out" if args.out else None)
+    check_outputs(outputs, inputs=[config.init] if config.init else [], given=out)
+    if args.install is not None:
+        check_outputs([args.install], inputs=([config.init] if config.init else []) + outputs, option="--install")
     model = train(dataset, out, config, crops_dir=args.crops, progress=not args.quiet)
     print((out / "train_summary.txt").read_text().strip())
     print(f"wrote {out}/last.pt, model.pt, losses.csv, losses.png")

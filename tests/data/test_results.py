@@ -156,6 +156,20 @@ def test_header_with_byte_order_mark(tmp_path):
     assert len(read_results(path)) == 1
 
 
+def test_bytes_that_are_not_utf8(tmp_path):
+    path = tmp_path / "junk.csv"
+    path.write_bytes((HEADER + "\n" + row() + "\n").encode() + b"1,1,\xff2,0.5\n" + (row(obj=3) + "\n").encode())
+    with pytest.raises(ResultsFileError, match=r"junk\.csv:3: not UTF-8 text$"):
+        read_results(path)
+    results = read_results(path, strict=False)  # a row problem: that row is skipped
+    assert results.obj_id.tolist() == [2, 3] and [i.line for i in results.issues] == [3]
+    # Line 1 not UTF-8: not a text file (a spreadsheet, gzip), an error in both modes.
+    path.write_bytes(b"\x1f\x8b\x08\x00\xff" + (row() + "\n").encode())
+    for strict in (True, False):
+        with pytest.raises(ResultsFileError, match=r"junk\.csv:1: not UTF-8 text \(is it a CSV file\?\)$"):
+            read_results(path, strict=strict)
+
+
 def test_crlf_line_endings(tmp_path):
     path = tmp_path / "crlf.csv"
     path.write_bytes((HEADER + "\r\n" + row() + "\r\n").encode())
@@ -192,6 +206,13 @@ BAD_ROWS = [
     pytest.param(row(R="1 0 0 0 1 0 0 0 -1"),
                  "R is not a rotation (det(R) = -1, a reflection)", id="R-reflection"),
     pytest.param(HEADER, "a header is only allowed on line 1", id="header-not-on-line-1"),
+    pytest.param(row(scene="99999999999999999999"),
+                 "scene_id is out of range (beyond 64 bits): '99999999999999999999'", id="scene-beyond-int64"),
+    pytest.param(row(im="-9223372036854775809"),
+                 "im_id is out of range (beyond 64 bits): '-9223372036854775809'", id="im-beyond-int64"),
+    pytest.param(row(obj=str(2**63)), f"obj_id is out of range (beyond 64 bits): '{2**63}'", id="obj-2-63"),
+    pytest.param(row(scene="-1"), "scene_id must be >= 0, found '-1'", id="scene-negative"),
+    pytest.param(row(obj="-2"), "obj_id must be >= 0, found '-2'", id="obj-negative"),
 ]
 
 
@@ -234,6 +255,34 @@ def test_distribution_bad_inst_id_and_weight(tmp_path):
         f"{path}:6: expected 9 comma-separated fields, found 8",
     ]
     assert results.skipped_rows == 4 and len(results) == 1
+
+
+def test_distribution_negative_inst_id_and_weight_are_row_problems(tmp_path):
+    path = write_csv(tmp_path, [
+        HEADER + ",inst_id,weight",
+        row(extra=(0, "0.5")),
+        row(extra=(-1, "0.5")),
+        row(extra=(1, "-0.005")),
+        row(extra=(99999999999999999999, "1")),
+        row(extra=(1, "0")),
+    ])
+    with pytest.raises(ResultsFileError, match=r":3: inst_id must be >= 0, found '-1'$"):
+        read_results(path)
+    results = read_results(path, strict=False)
+    assert [str(issue) for issue in results.issues] == [
+        f"{path}:3: inst_id must be >= 0, found '-1'",
+        f"{path}:4: weight must be >= 0, found '-0.005'",
+        f"{path}:5: inst_id is out of range (beyond 64 bits): '99999999999999999999'",
+    ]
+    assert results.weight.tolist() == [0.5, 0.0] and results.skipped_rows == 3
+
+
+def test_weights_all_zero_are_read_as_they_are(tmp_path):
+    # Weights matter only to a weighted precision, which warns about instances whose weights are all 0
+    # (tests/robustness: results/distrib-all-zero-weights); an unweighted score ignores them.
+    path = write_csv(tmp_path, [HEADER + ",weight", row(extra=("0",)), row(obj=3, extra=("0.0",))])
+    results = read_results(path)
+    assert results.weight.tolist() == [0.0, 0.0] and results.issues == [] and results.has_weight
 
 
 def test_unknown_obj_id(tmp_path):
@@ -398,9 +447,13 @@ def test_round_trip_inst_id_only_and_distribution_flag(tmp_path):
 
     plain = read_results(write_results(tmp_path / "plain.csv", original, distribution=False))
     assert not plain.has_inst_id and plain.inst_id.tolist() == [-1] * 6
-    both = read_results(write_results(tmp_path / "both.csv", random_results(6), distribution=True))
+    both = read_results(write_results(tmp_path / "both.csv", original, distribution=True))
     assert both.has_inst_id and both.has_weight
-    assert both.inst_id.tolist() == [-1] * 6 and both.weight.tolist() == [1.0] * 6
+    assert both.inst_id.tolist() == [0, 1, 2, 0, 1, 2] and both.weight.tolist() == [1.0] * 6
+    # Results without inst_id (-1: absent) cannot be written with the column: -1 is no gt_id.
+    with pytest.raises(ValueError, match="inst_id is negative on row 0"):
+        write_results(tmp_path / "none.csv", random_results(6), distribution=True)
+    assert not (tmp_path / "none.csv").exists()
 
 
 def test_round_trip_of_a_read_file_reproduces_the_arrays(tmp_path):

@@ -322,11 +322,11 @@ def _write(path: Path, content) -> Path:
     ({"0": [{"gt_id": 0, "obj_id": 5, "sym_ids": [0]}, {"gt_id": 0, "obj_id": 5, "sym_ids": [0]}]},
      "image 0: gt_id 0 appears twice"),
     ({"0": [{"gt_id": 0, "obj_id": 5, "poses": [{"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t": [0, 0]}]}]},
-     "pose 0: t has 2 values, expected 3"),
+     "pose 0: t: has 2 values, expected 3"),
     ({"0": [{"gt_id": 0, "obj_id": 5, "poses": [{"R": [2, 0, 0, 0, 1, 0, 0, 0, 1], "t": [0, 0, 1]}]}]},
      "pose 0: R is not a rotation"),
     ({"0": [{"gt_id": 0, "obj_id": 5, "poses": [{"R": [1, 0, 0, 0, 1, 0, 0, 0, "a"], "t": [0, 0, 1]}]}]},
-     "R has a value that is not a number"),
+     "R: 'a' is not a number"),
 ])
 def test_malformed_files_name_the_file_and_the_problem(tmp_path, content, message):
     path = _write(tmp_path / FILE_INDEXED, content)
@@ -382,3 +382,32 @@ def test_points_outside_the_image_count_only_without_the_bounds_check(constructe
         annotator.release()
     assert 0 < inside.visible_points < beyond.visible_points
     assert list(inside.sym_ids) == list(beyond.sym_ids) == [0, 1, 2, 3, 4, 5]
+
+
+def test_resume_after_a_kill_and_over_unreadable_scene_files(constructed, annotated, tmp_path):
+    """A killed run's temporaries are removed; a scene file that cannot be read (not JSON, not a scene
+    file, images without gt_ids) is annotated again, with a warning naming it when it is unreadable."""
+    from bopdist_eval.io import DataFileWarning
+
+    folder = tmp_path / "000003"
+    folder.mkdir()
+    stale = folder / f".{FILE_INDEXED}.q7w8e9r0.tmp.json"  # as atomic_path names it; a kill left it
+    stale.write_text('{"header": ')
+    expected = (annotated / "000003" / FILE_INDEXED).read_bytes()
+    first = annotate_dataset(constructed, scenes=[3], progress=False, out_root=tmp_path, write_stats=False)
+    assert first.scenes_written == [3] and not stale.exists() and (folder / FILE_INDEXED).read_bytes() == expected
+    scene_file = folder / FILE_INDEXED
+    for content, warned in (('{"header": {', r"invalid JSON"), ("[1, 2]", r"not a scene file"),
+                            (b"\xff\xfe", r"not UTF-8")):
+        scene_file.write_bytes(content if isinstance(content, bytes) else content.encode())
+        with pytest.warns(DataFileWarning, match=rf"{FILE_INDEXED}.*{warned}.*annotated again"):
+            summary = annotate_dataset(constructed, scenes=[3], progress=False, out_root=tmp_path, write_stats=False)
+        assert summary.scenes_written == [3] and scene_file.read_bytes() == expected
+    content = json.loads(expected)
+    for entries in content["images"].values():
+        for entry in entries:
+            entry.pop("gt_id")  # a TypeError (None < int) in the completeness check before
+    scene_file.write_text(json.dumps(content))
+    assert annotate_dataset(constructed, scenes=[3], progress=False, out_root=tmp_path,
+                            write_stats=False).scenes_written == [3]
+    assert scene_file.read_bytes() == expected

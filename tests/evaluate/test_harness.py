@@ -140,3 +140,55 @@ def test_gt_crop_boxes_from_a_gt_info_root(synth_root, tmp_path):
     with pytest.raises(DataFileError, match=f"image {im} has {len(info[im]) - 1} entries, scene_gt.json"):
         run_evaluation(GTOracle(str(synth_root)), dataset, tmp_path / "short",
                        EvalParams(gt_info_root=str(boxes_root)), progress=False)
+
+
+def test_resume_after_a_kill_and_over_unusable_cache_entries(tmp_path):
+    """A killed run's temporaries are removed; an unusable cache entry (cut short, without a key, a NaN
+    score, another image's) is predicted again with a warning naming it; the scores are the same."""
+    from bopdist_eval.evaluate.harness import method_instance
+    from bopdist_eval.io import DataFileWarning
+    from tests.robustness.cases_runs import make_runs_dataset
+
+    make_runs_dataset(tmp_path / "bop", scenes=1, images=3)
+    dataset = BopDataset(tmp_path / "bop", "lmo", "test")
+    method = method_instance("gt-single", {"bop_path": str(tmp_path / "bop"), "dataset": "lmo"})
+    out = tmp_path / "run"
+    first = run_evaluation(method, dataset, out, progress=False)
+    drop = lambda d: {k: v for k, v in d.items() if k != "seconds"}  # noqa: E731 - scoring time differs
+    stale = [out / ".single.json.ab12cd34.tmp.json", out / "cache" / ".000001_000001.json.x1y2z3w4.tmp.json"]
+    entry = out / "cache" / "000001_000000.json"
+    good = entry.read_text()
+    record = json.loads(good)
+    for text, problem in ((good[:-30], r":1: invalid JSON"),
+                          (json.dumps({k: v for k, v in record.items() if k != "crop_seconds"}), "no crop_seconds"),
+                          (good.replace('"score": 1.0', '"score": NaN', 1), "row 0 malformed"),
+                          (json.dumps({**record, "im_id": 2}), "holds scene 1, image 2")):
+        for path in stale:
+            path.write_text("{")
+        entry.write_text(text)
+        with pytest.warns(DataFileWarning, match=rf"cache/000001_000000\.json.*{problem}.*predicted again"):
+            again = run_evaluation(method, dataset, out, progress=False)
+        assert again.images_cached == again.images - 1 and not any(path.exists() for path in stale)
+        assert drop(again.single) == drop(first.single) and drop(again.distrib) == drop(first.distrib)
+        assert json.loads(entry.read_text())["rows"] == record["rows"]
+
+
+def test_an_output_folder_is_an_eval_runs_by_its_config_json(tmp_path):
+    """check_run_folder: files eval would replace are refused unless the folder holds an eval run's
+    config.json (written first by every run, so also by runs from before the manifest and killed runs)."""
+    from bopdist_eval.evaluate.harness import check_run_folder
+
+    check_run_folder(tmp_path / "new")  # nothing there
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / ".notes.old.tmp").write_text("a user's hidden file: not an output name")
+    check_run_folder(run)
+    (run / "timing.json").write_text('{"mine": 1}\n')
+    with pytest.raises(DataFileError, match=r"run/timing\.json: an existing file that bopdist eval did not write"):
+        check_run_folder(run)
+    (run / "config.json").write_text('{"theme": "dark"}\n')
+    with pytest.raises(DataFileError, match=r"run/config\.json: not the config\.json of a bopdist eval run"):
+        check_run_folder(run)
+    (run / "config.json").write_text(json.dumps({"method": "m", "method_config": {}, "dataset": "lmo",
+                                                 "split": "test", "bop_path": "bop", "harness": {}}))
+    check_run_folder(run)  # an earlier run's folder (no manifest): its files are its own

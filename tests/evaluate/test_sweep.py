@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -79,3 +81,21 @@ def test_ray_executor_in_local_mode(trained, test_split, tmp_path):
     assert [r["name"] for r in distributed] == [r["name"] for r in serial]
     for a, b in zip(serial, distributed):
         assert a["R_MSD"] == pytest.approx(b["R_MSD"]) and a["P_MPD"] == pytest.approx(b["P_MPD"])
+
+
+def test_an_unreadable_sweep_json_is_rewritten_with_a_warning_another_sweep_refused(tmp_path):
+    from bopdist_eval.evaluate.sweep import check_sweep_folder
+    from bopdist_eval.io import DataFileError, DataFileWarning
+
+    path = tmp_path / "sweep.json"
+    header = {"method": "m", "grid": "paper"}
+    check_sweep_folder(path, header)  # none yet
+    for content in ('{"method": "m", "gr', "[1, 2]", "\xff"):
+        path.write_bytes(content.encode("latin-1"))
+        with pytest.warns(DataFileWarning, match=r"sweep\.json.*unusable, rewritten"):
+            check_sweep_folder(path, header)  # AttributeError for the list, before
+    path.write_text(json.dumps({**header, "configurations": []}))
+    check_sweep_folder(path, header)
+    path.write_text(json.dumps({**header, "grid": "full"}))
+    with pytest.raises(DataFileError, match="another sweep"):
+        check_sweep_folder(path, header)

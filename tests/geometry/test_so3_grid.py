@@ -7,7 +7,9 @@ from bopdist_eval.geometry.rotations import random_rotations
 from bopdist_eval.geometry.so3_grid import cell_count, cell_to_rotation, rotation_to_cell
 
 
-@pytest.mark.parametrize("k", range(7))
+# Every cell of levels 0-4 in `make test`; levels 5 and 6 (2.4 M and 18.9 M cells, ~50 s) are exhaustive
+# checks behind the slow marker (random cells of every level are checked by test_cells_nest).
+@pytest.mark.parametrize("k", [*range(5), pytest.param(5, marks=pytest.mark.slow), pytest.param(6, marks=pytest.mark.slow)])
 def test_every_cell_centre_maps_to_its_own_index(k):
     assert cell_count(k) == 72 * 8 ** k
     for start in range(0, cell_count(k), 1_000_000):

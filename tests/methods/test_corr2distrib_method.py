@@ -101,11 +101,14 @@ def test_stage2_cache_is_reused_when_only_k_tau_dens_and_tau_score_change(traine
     assert all("correspondences" in single.predict(r).timing for r in requests)
     assert all("correspondences_cached" in single.predict(r).timing for r in requests)
     assert len(_entries(cache, "matches")) == 5 * len(requests)
-    # A damaged entry is recomputed and replaced.
+    # A damaged entry is recomputed and replaced (and named in a warning).
+    from bopdist_eval.io import DataFileWarning
+
     entry = own[0]
     entry.write_bytes(b"not an npz")
-    for request in requests:
-        _method(model, cache, **params).predict(request)
+    with pytest.warns(DataFileWarning, match=rf"{entry.name}: unusable stage-2 cache entry"):
+        for request in requests:
+            _method(model, cache, **params).predict(request)
     with np.load(entry) as stored:
         assert set(stored.files) == {"row", "point", "mask_pixel", "log_normaliser"}
 
@@ -120,3 +123,23 @@ def test_runs_through_the_harness(trained, test_split, tmp_path):
     assert timing["crops"] > 0 and "network" in timing["stages_total"]
     assert set(summary.distrib) >= {"mpd", "msd"}
     assert read_json(tmp_path / "run" / "config.json")["method_config"]["inference"]["tau_dens"] == 0
+
+
+def test_unusable_cache_entries_are_computed_again_with_a_warning(trained, test_split, tmp_path):
+    """A stage-1 or stage-2 entry cut short, emptied or garbled (a traceback before for a cut-short .npz:
+    zipfile.BadZipFile) is computed again, replaced, and named in a warning; the poses are the same."""
+    from bopdist_eval.io import DataFileWarning
+
+    _, model = trained
+    request = _requests(test_split, count=1)[0]
+    cache = tmp_path / "cache"
+    fresh = _method(model, cache).predict(request)
+    for stage, damage in (("stage1", lambda data: data[: len(data) // 2]), ("matches", lambda data: b"")):
+        entry, = _entries(cache, stage)
+        good = entry.read_bytes()
+        entry.write_bytes(damage(good))
+        with pytest.warns(DataFileWarning, match=rf"{entry.name}: unusable stage-[12] cache entry.*computed again"):
+            again = _method(model, cache).predict(request)
+        assert entry.read_bytes() == good
+        np.testing.assert_array_equal(again.R, fresh.R)
+        np.testing.assert_array_equal(again.scores, fresh.scores)

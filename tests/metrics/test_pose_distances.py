@@ -186,3 +186,89 @@ def test_nearest_bins_equal_the_bins_of_the_exact_minima(metric):
     np.testing.assert_array_equal(cols, threshold_bins(normalise(full.min(axis=0)), thresholds))
     # The answer is spread over several bins, and pruning did skip most exact evaluations.
     assert len(np.unique(rows)) > 3 and distance.exact_pairs < 0.5 * full.size
+
+
+# ---------------------------------------------------------------------------------------------
+# Absurd but finite poses (a submission row with |t| ~ 1e20 .. 1e308): the bounds stay valid, so
+# pruned evaluation equals unpruned evaluation, and such a pose never changes the other poses' minima.
+
+ABSURD_T = [(1e20, 0.0, 800.0), (0.0, 0.0, 1e20), (1e300, -1e300, 800.0), (0.0, 0.0, 1e306),
+            (1.7976931348623157e308, -1.7976931348623157e308, 1.7976931348623157e308), (4e38, 0.0, 800.0),
+            (-3e15, 2e15, 700.0)]
+
+
+def _with_absurd_rows(rng, poses: PoseSet, count: int) -> PoseSet:
+    """poses plus ``count`` rows with absurd t (and a rotation at the edge of the reader's 1e-3 tolerance)."""
+    picks = rng.integers(len(ABSURD_T), size=count)
+    R = random_rotations(count, rng) * (1 + 4e-4)
+    t = np.array([ABSURD_T[k] for k in picks])
+    order = rng.permutation(len(poses) + count)
+    return PoseSet(np.concatenate([poses.R, R])[order], np.concatenate([poses.t, t])[order])
+
+
+@pytest.mark.parametrize("metric", ["msd", "mpd"])
+def test_absurd_translations_keep_pruning_exact(cloud, metric):
+    rng = np.random.default_rng(11)
+    with np.errstate(over="raise", invalid="raise", divide="raise"):  # no float warning reaches a user either
+        for trial in range(4):
+            a = _with_absurd_rows(rng, random_poses(rng, 30, spread=0.6), 6)
+            b = random_poses(rng, 40, spread=0.6) if trial % 2 else _with_absurd_rows(rng, random_poses(rng, 40), 3)
+            full = PoseDistance(metric, cloud, K).matrix(a, b)
+            assert not np.isnan(full).any()
+            bound = PoseDistance(metric, cloud, K).lower_bound(a, b)
+            assert np.all(bound <= full) and not np.isnan(bound).any()
+            cutoff = float(np.quantile(full[np.isfinite(full)], 0.3))
+            groups = rng.integers(0, 4, size=len(b))
+            pruned = PoseDistance(metric, cloud, K).pruned_matrix(a, b, cutoff, column_groups=groups, column_min=True)
+            for g in range(4):
+                true_min, got = full[:, groups == g].min(axis=1), pruned[:, groups == g].min(axis=1)
+                below = true_min < cutoff
+                np.testing.assert_array_equal(got[below], true_min[below])
+                assert np.all(got[~below] >= cutoff)
+            col_true, col_got = full.min(axis=0), pruned.min(axis=0)
+            below = col_true < cutoff
+            np.testing.assert_array_equal(col_got[below], col_true[below])
+
+
+@pytest.mark.parametrize("metric", ["msd", "mpd"])
+def test_absurd_predictions_do_not_change_the_nearest_bins_of_the_others(metric):
+    rng = np.random.default_rng(12)
+    geometry = ModelGeometry.from_points(rng.normal(size=(1500, 3)) * [40.0, 25.0, 15.0], diameter=160.0)
+    gt = random_poses(rng, 1, spread=2.0)
+    angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    sym = rotation_vector_to_matrix(np.stack([np.zeros(24), np.zeros(24), angles], axis=1))
+    gt_set = PoseSet(gt.R @ sym, np.repeat(gt.t, 24, axis=0))
+    pick = rng.integers(24, size=30)
+    sane = PoseSet(rotation_vector_to_matrix(rng.normal(size=(30, 3)) * 0.05) @ gt_set.R[pick],
+                   gt_set.t[pick] + rng.normal(size=(30, 3)) * [4.0, 4.0, 12.0])
+    predictions = _with_absurd_rows(rng, sane, 8)
+    if metric == "msd":
+        thresholds, normalise = np.arange(0.05, 0.51, 0.05), (lambda raw: raw / geometry.diameter)
+    else:
+        thresholds, normalise = np.arange(5, 51, 5) * (640 / 720), (lambda raw: raw)
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        rows, cols = NearestBins(PoseDistance(metric, geometry, K), thresholds, normalise)(predictions, gt_set)
+        full = PoseDistance(metric, geometry, K).matrix(predictions, gt_set)
+        _, sane_cols = NearestBins(PoseDistance(metric, geometry, K), thresholds, normalise)(sane, gt_set)
+    np.testing.assert_array_equal(rows, threshold_bins(normalise(full.min(axis=1)), thresholds))
+    np.testing.assert_array_equal(cols, threshold_bins(normalise(full.min(axis=0)), thresholds))
+    # The absurd rows are in no bin, and the GT poses' bins are those without them.
+    absurd = np.abs(predictions.t).max(axis=1) > 1e10
+    assert np.all(rows[absurd] == len(thresholds))
+    np.testing.assert_array_equal(cols, sane_cols)
+    assert len(np.unique(cols)) > 1
+
+
+def test_a_far_pose_below_the_float32_limit_weakens_only_its_own_bounds(cloud):
+    # |t| = 1e10 mm stays on the float32 path; its rounding allowance is its own (per pair) and the
+    # centring is robust to it (median), so the other pairs' bounds are those computed without it.
+    rng = np.random.default_rng(13)
+    a, b = random_poses(rng, 20, spread=0.6), random_poses(rng, 25, spread=0.6)
+    far = PoseSet(np.concatenate([a.R, np.eye(3)[None]]), np.concatenate([a.t, [[1e10, 0.0, 800.0]]]))
+    distance = PoseDistance("msd", cloud, K)
+    with_far, without = distance.lower_bound(far, b), distance.lower_bound(a, b)
+    full = distance.matrix(far, b)
+    assert np.all(with_far <= full)
+    # The same (median) centre for the 20 sane poses up to its float32 rounding: bounds agree to a few um.
+    np.testing.assert_allclose(with_far[:-1], without, atol=0.05)
+    assert np.median(without) > 1.0  # and they do prune (not all 0)

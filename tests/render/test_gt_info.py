@@ -194,3 +194,46 @@ def test_gt_info_on_real_slice_images(tmp_path, gl_context_available):
             rays = pixel_rays(dataset.camera_K(1, im_id), PixelWindow(0, 0, 720, 540))[pixels[:, 0], pixels[:, 1]]
             _, hit, _ = cast_scene(rays, {gt.obj_id: (mesh.vertices, mesh.faces)}, [(gt.obj_id, gt.R, gt.t)])
             assert np.mean(mask[pixels[:, 0], pixels[:, 1]] == (hit == 0)) >= 0.99
+
+
+def test_gt_info_resume_after_a_kill_and_over_an_unreadable_scene_file(mini_dataset, tmp_path):
+    """A scene killed while its masks were written (temporaries beside them, no scene_gt_info.json) is
+    redone to the same bytes, temporaries removed; an unreadable scene_gt_info.json (a traceback before
+    for a list or a non-list entry) is computed again with a warning naming it."""
+    from bopdist_eval.io import DataFileWarning
+
+    out = tmp_path / "out"
+    write_gt_info(mini_dataset, out, progress=False)
+    expected = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    info = out / "000001" / "scene_gt_info.json"
+    info.unlink()
+    stale = [out / "000001" / "mask" / ".000000_000000.png.k9x8c7v6.tmp.png",
+             out / "000001" / ".scene_gt_info.json.a1b2c3d4.tmp.json"]
+    for path in stale:
+        path.write_bytes(b"\x89PNG")
+    assert write_gt_info(mini_dataset, out, progress=False).scenes_written == [1]
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == expected
+    for content in ('{"0": [', "[]", '{"0": 3, "1": 3}'):
+        info.write_text(content)
+        with pytest.warns(DataFileWarning, match=r"scene_gt_info\.json.*computed again"):
+            assert write_gt_info(mini_dataset, out, progress=False).scenes_written == [1]
+        assert info.read_bytes() == expected[info]
+    info.write_text("[]")  # --images keeps the other images' entries of a readable file only
+    with pytest.warns(DataFileWarning, match=r"scene_gt_info\.json.*computed again"):
+        write_gt_info(mini_dataset, out, im_ids=[0], progress=False)
+    assert list(json.loads(info.read_text())) == ["0"]
+
+
+def test_gt_info_does_not_need_the_scene_gt_info_it_rewrites(mini_dataset, capsys):
+    """A dataset whose own scene_gt_info.json holds visib_fract 1.5: reading GT with it fails, but
+    ``bopdist gt-info`` (default output folder) reads scene_gt.json alone and writes valid values."""
+    own = mini_dataset.split_path / "000001" / "scene_gt_info.json"
+    own.write_text(json.dumps({im: [{"visib_fract": 1.5}] * 3 for im in ("0", "1")}))
+    with pytest.raises(DataFileError, match=r"scene_gt_info\.json: image 0, gt_id 0: visib_fract must be"):
+        BopDataset(mini_dataset.root, "mini", "test").scene_gt(1)
+    assert main(["gt-info", "--bop-path", str(mini_dataset.root), "--dataset", "mini", "--quiet"]) == 0, \
+        capsys.readouterr().err
+    written = json.loads((mini_dataset.path / "test_gtinfo" / "000001" / "scene_gt_info.json").read_text())
+    assert [len(written[im]) for im in ("0", "1")] == [3, 3]
+    assert all(0.0 <= entry["visib_fract"] <= 1.0 for entries in written.values() for entry in entries)
+    assert written["0"][1]["visib_fract"] == 1.0 and written["0"][0]["visib_fract"] < 0.95  # as rendered

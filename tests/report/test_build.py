@@ -112,3 +112,19 @@ def test_cli_tables(run_folders, tmp_path, capsys):
     assert "tables: 2 runs" in capsys.readouterr().out
     bad = parser.parse_args(["tables", str(paths[0]), "--label", "nothing"])
     assert run_tables(bad) == 2
+
+
+def test_an_unusable_instance_table_cache_is_scored_again_with_a_warning(run_folders, tmp_path):
+    from bopdist_eval.io import DataFileWarning
+
+    (a, _), _ = run_folders
+    run = load_runs([a])[0]
+    table = InstanceScorer(tmp_path / "cache").instance_table(run)
+    cached, = (tmp_path / "cache").glob("instances_*.csv")
+    good = cached.read_bytes()
+    for damage in (good[: len(good) // 3], b"", b"\xff\xfe\x00", good.replace(b"R_MPD", b"R_XYZ", 1),
+                   good.replace(b"\n1,0,0,", b"\none,0,0,", 1)):
+        cached.write_bytes(damage)
+        with pytest.warns(DataFileWarning, match=r"instances_.*\.csv: unusable cache entry.*scored again"):
+            again = InstanceScorer(tmp_path / "cache").instance_table(run)
+        assert again["R_MPD"].tolist() == pytest.approx(table["R_MPD"].tolist()) and cached.read_bytes() == good

@@ -96,3 +96,41 @@ def test_training_depth_gives_object_coordinates_on_the_surface(tiny_root):
         assert np.quantile(distances, 0.95) < 0.6, gt
         checked += 1
     assert checked >= 1
+
+
+def test_procedural_models_killed_midway_are_written_again(tmp_path, monkeypatch):
+    """write_models writes models/models_info.json, models_eval/models_info.json, synth_objects.json in
+    that order: a run killed after the first must not count the models as written (they were, before)."""
+    from bopdist_eval.synth import objects
+    from bopdist_eval.synth.dataset import _prepare_models
+
+    one_object = objects.synth_objects()[:1]
+    monkeypatch.setattr(objects, "synth_objects", lambda *args, **kwargs: one_object)
+    real_write = objects.atomic_write_json
+
+    def killed_after_the_first_models_info(path, content, **options):
+        real_write(path, content, **options)
+        raise KeyboardInterrupt  # stands for the kill: nothing after this write happens
+
+    monkeypatch.setattr(objects, "atomic_write_json", killed_after_the_first_models_info)
+    with pytest.raises(KeyboardInterrupt):
+        _prepare_models(tmp_path, None)
+    assert (tmp_path / "models" / "models_info.json").exists() and not (tmp_path / "synth_objects.json").exists()
+    monkeypatch.setattr(objects, "atomic_write_json", real_write)
+    _prepare_models(tmp_path, None)
+    for name in ("models/models_info.json", "models_eval/models_info.json", "synth_objects.json"):
+        assert (tmp_path / name).exists(), name
+
+
+def test_an_unreadable_scene_file_is_rendered_again_with_a_warning(tmp_path):
+    from bopdist_eval.io import DataFileWarning
+    from bopdist_eval.synth.dataset import _scene_complete
+
+    scene = tmp_path / "000001"
+    scene.mkdir()
+    (scene / "scene_gt_info.json").write_text('{"0": [], "1": []}')
+    assert _scene_complete(scene, 2) and not _scene_complete(scene, 3)
+    for content in ('{"0": [', "[[], []]", "\xff"):
+        (scene / "scene_gt_info.json").write_bytes(content.encode("latin-1"))
+        with pytest.warns(DataFileWarning, match=r"000001/scene_gt_info\.json.*rendered again"):
+            assert not _scene_complete(scene, 2)
