@@ -8,24 +8,37 @@ Python API (the ``bopdist`` command is a thin layer over it)::
     score.metrics["mssd"].AR, score.summary()
 """
 
-from bopdist_eval.data.datasets import BopDataset, DatasetParams, GTInstance, Target
-from bopdist_eval.data.results import LoadIssue, PoseResults, ResultsFileError, read_results, write_results
-from bopdist_eval.evaluate.bop19 import Bop19Params, Bop19Score, score_bop19
-from bopdist_eval.evaluate.distribution import DistributionParams, DistributionScore, score_distribution
-from bopdist_eval.evaluate.gt import GlobalSymmetryGT, GTSource, IdentityGT
-from bopdist_eval.evaluate.runner import leaderboard, score_files
-from bopdist_eval.geometry.symmetries import SymmetryParams, symmetry_transforms
-from bopdist_eval.io import DataFileError
-from bopdist_eval.metrics.pose_distances import PoseDistance, PoseSet, max_projective_distance, max_surface_distance
+from importlib import import_module
 
-__version__ = "0.1.0"
+from bopdist_eval._version import __version__
 
-__all__ = [
-    "BopDataset", "DatasetParams", "GTInstance", "Target",
-    "LoadIssue", "PoseResults", "ResultsFileError", "read_results", "write_results",
-    "Bop19Params", "Bop19Score", "score_bop19",
-    "DistributionParams", "DistributionScore", "score_distribution",
-    "GlobalSymmetryGT", "GTSource", "IdentityGT", "leaderboard", "score_files",
-    "SymmetryParams", "symmetry_transforms", "DataFileError",
-    "PoseDistance", "PoseSet", "max_projective_distance", "max_surface_distance",
-]
+# Names of the API and the module each comes from, imported on first use: ``import
+# bopdist_eval.geometry.rotations`` (or any low layer) must not load pandas and the evaluation layer.
+_API = {
+    "bopdist_eval.data.datasets": ("BopDataset", "DatasetParams", "GTInstance", "Target"),
+    "bopdist_eval.data.results": ("LoadIssue", "PoseResults", "ResultsFileError", "read_results", "write_results"),
+    "bopdist_eval.evaluate.bop19": ("Bop19Params", "Bop19Score", "score_bop19"),
+    "bopdist_eval.evaluate.distribution": ("DistributionParams", "DistributionScore", "score_distribution"),
+    "bopdist_eval.evaluate.gt": ("GlobalSymmetryGT", "GTSource", "IdentityGT"),
+    "bopdist_eval.evaluate.runner": ("leaderboard", "score_files"),
+    "bopdist_eval.geometry.symmetries": ("SymmetryParams", "symmetry_transforms"),
+    "bopdist_eval.io": ("DataFileError",),
+    "bopdist_eval.metrics.pose_distances": ("PoseDistance", "PoseSet", "max_projective_distance",
+                                            "max_surface_distance"),
+}
+_MODULE_OF = {name: module for module, names in _API.items() for name in names}
+
+
+def __getattr__(name: str):
+    if name in _MODULE_OF:
+        value = getattr(import_module(_MODULE_OF[name]), name)
+        globals()[name] = value  # later look-ups skip this function
+        return value
+    raise AttributeError(f"module 'bopdist_eval' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_MODULE_OF))
+
+
+__all__ = [*_MODULE_OF, "__version__"]

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from bopdist_eval._version import __version__
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import ResultsFileError
 from bopdist_eval.evaluate.bop19 import Bop19Score
@@ -51,7 +52,8 @@ def _dataset_arguments(parser: argparse.ArgumentParser) -> None:
                              "written over: a results file being scored, or an existing file that a score command "
                              "did not write; such an --out is refused (exit 2) before anything is scored, and "
                              "so is a file name that is not .json (e.g. res.csv)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bar; with several results files, no per-file tables either")
 
 
 def _distrib_gt_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,6 +68,7 @@ def _distrib_gt_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bopdist", description="Evaluation of 6D object pose distributions.")
+    parser.add_argument("--version", action="version", version=f"bopdist {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 
     score = commands.add_parser("score", help="BOP'19 single-pose scores (MSSD/MSPD recall, AR)",
@@ -494,7 +497,7 @@ def _run_score(args) -> int:
         boards.append(board)
     scores = scores_by_gt[list(scores_by_gt)[-1]]
     board = boards[0] if len(boards) == 1 else pd.concat(boards, ignore_index=True)
-    for score in scores:
+    for score in scores if not (args.quiet and len(scores) > 1) else ():  # --quiet: the leaderboard only
         if protocol == "bop19":
             _print_bop19(score, args.per_object)
         else:

@@ -2,6 +2,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -35,7 +36,9 @@ def test_score_a_folder_prints_a_leaderboard(tmp_path, capsys):
     require_shared()
     out = tmp_path / "board"
     assert main(["score", str(SLICE_RESULTS), *bop("--lenient", "--out", str(out))]) == 0
-    assert "leaderboard" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    # --quiet (in bop()): the leaderboard, without the 14 per-file tables.
+    assert "leaderboard" in printed and "threshold_MSSD" not in printed
     board = pd.read_csv(out / "leaderboard.csv")
     assert len(board) == 14 and board.loc[0, "method"] == "groundtruth_tless-test" and board.loc[0, "rank"] == 1
     assert (out / "modalocclusionrgbd_tless-test.json").exists()
@@ -258,3 +261,22 @@ def test_a_leaderboard_is_recognised_by_the_columns_the_tool_writes(tmp_path):
     assert not replaceable_output(board)
     board.write_text("rank,method,AR,AR_MSSD,AR_MSPD,skipped_rows\n1,a,1.0,1.0,1.0,0\n")
     assert replaceable_output(board)
+
+
+def test_version_and_a_light_package_top():
+    import tomllib
+
+    from bopdist_eval import __version__
+
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    assert __version__ == pyproject["project"]["version"]
+    shown = subprocess.run([sys.executable, "-m", "bopdist_eval.cli", "--version"], capture_output=True, text=True)
+    assert shown.returncode == 0 and shown.stdout.strip() == f"bopdist {__version__}"
+    # A low layer (or the package top) loads neither pandas nor the evaluation layer; the API still
+    # resolves every name it lists.
+    probe = ("import sys, bopdist_eval, bopdist_eval.geometry.rotations; "
+             "print(sorted(m for m in ('pandas', 'bopdist_eval.evaluate', 'bopdist_eval.data') if m in sys.modules)); "
+             "print(all(getattr(bopdist_eval, name) is not None for name in bopdist_eval.__all__)); "
+             "print('pandas' in sys.modules)")
+    lines = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout.split()
+    assert lines == ["[]", "True", "True"]

@@ -276,9 +276,10 @@ def load_candidate_sets(dataset: BopDataset, obj_ids: Iterable[int],
     for obj_id in obj_ids:
         path = candidates_file(folder, obj_id)
         if not path.exists():
-            raise DataFileError(f"{path}: no candidates file for obj_id {obj_id}; write it first "
-                                "(bopdist_eval.geometry.partial_symmetry.write_dataset_candidates), or use "
-                                "the models_info symmetries (--candidates models_info)")
+            out = "" if candidates_dir is None else f" --out {folder}"
+            raise DataFileError(f"{path}: no candidates file for obj_id {obj_id}; find them first with "
+                                f"`bopdist symmetries --dataset {dataset.name} --bop-path {dataset.root}{out}`, "
+                                "or use the models_info symmetries (--candidates models_info)")
         sets[obj_id] = load_candidate_set(path, obj_id)
     return sets
 
@@ -1047,7 +1048,7 @@ def scene_header(dataset: BopDataset, scene_id: int, obj_ids: Iterable[int], can
                  params: AnnotationParams, occlusion_source: str, variant: str = "indexed",
                  model_hashes: Mapping[int, str] | None = None) -> dict:
     """The header of a scene file: parameters, point set, occlusion source, code version, inputs' hashes."""
-    from bopdist_eval import __version__
+    from bopdist_eval._version import __version__
 
     obj_ids = sorted(obj_ids)
     models = {}

@@ -1023,7 +1023,7 @@ def object_candidates(vertices: np.ndarray, faces: np.ndarray, diameter: float, 
 def candidates_json(result: ObjectCandidates) -> dict:
     """The file content: obj_id, version, symmetries, params, candidates [{R[9], t[3]}] (index 0
     identity), and what the search saw (diameter, models_info check, runtime)."""
-    from bopdist_eval import __version__
+    from bopdist_eval._version import __version__
 
     params = result.params.to_json()
     params["eps_d_mm"] = result.params.eps_d * result.diameter

@@ -20,7 +20,7 @@ import os
 import numpy as np
 
 from bopdist_eval.render.camera import PixelWindow, projection_matrix
-from bopdist_eval.render.renderer import RendererError, RendererUnavailable, RenderInstance, ShadingParams
+from bopdist_eval.render.types import RendererError, RendererUnavailable, RenderInstance, ShadingParams
 
 # Attachment per output: (components stored, components read, moderngl dtype, numpy dtype).
 _ATTACHMENTS = {

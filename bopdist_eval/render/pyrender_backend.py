@@ -25,7 +25,7 @@ import os
 import numpy as np
 
 from bopdist_eval.render.camera import PixelWindow, pixel_rays
-from bopdist_eval.render.renderer import RendererError, RendererUnavailable, RenderInstance, ShadingParams
+from bopdist_eval.render.types import RendererError, RendererUnavailable, RenderInstance, ShadingParams
 
 SUPPORTED_OUTPUTS = ("rgb", "depth", "xyz", "instance")
 # OpenCV camera (x right, y down, z forward) -> pyrender/OpenGL camera (y up, z backward).

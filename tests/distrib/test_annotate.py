@@ -363,8 +363,11 @@ def test_inconsistent_files_and_missing_instances(constructed, annotated, tmp_pa
 
 
 def test_missing_candidates_file_is_reported(constructed, tmp_path):
-    with pytest.raises(DataFileError, match="obj_000005.json: no candidates file for obj_id 5"):
+    with pytest.raises(DataFileError, match="obj_000005.json: no candidates file for obj_id 5") as raised:
         annotate_dataset(constructed, candidates_dir=tmp_path, scenes=[1], progress=False, out_root=tmp_path)
+    # The error names the command that writes them, not a Python function.
+    assert f"`bopdist symmetries --dataset {constructed.name} --bop-path {constructed.root} --out {tmp_path}`" \
+        in str(raised.value)
     annotator = ImageAnnotator(constructed, {})
     with pytest.raises(DataFileError, match="no candidate set for obj_id 5"):
         annotator.annotate(1, 0, "render")

@@ -280,3 +280,18 @@ def test_renderers_side_by_side_keep_their_own_contexts(make_renderer):
     assert np.array_equal(first.render(camera, [pose]).depth, before)
     first.release()  # and a released renderer starts a new context when used again
     assert np.array_equal(first.render(camera, [pose]).depth, before)
+
+
+def test_backends_import_the_shared_types_not_the_renderer():
+    # The renderer loads its backends lazily by name; the backends take the shared types from
+    # render/types.py, so no import circle runs through renderer.py.
+    import ast
+    from pathlib import Path
+
+    import bopdist_eval.render as render
+
+    folder = Path(render.__file__).parent
+    for name in ("moderngl_backend.py", "pyrender_backend.py", "types.py"):
+        tree = ast.parse((folder / name).read_text())
+        imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+        assert "bopdist_eval.render.renderer" not in imported, name
