@@ -406,8 +406,9 @@ def _check_score_outputs(args, paths: list[Path]) -> None:
     """Refuse an --out that would replace a results file it scores, or any file it did not write
     (before anything is scored): see the --out help. A folder whose manifest says its last run did
     not finish gets a warning line (its outputs are replaced)."""
-    from bopdist_eval.evaluate.runner import is_json_out, output_paths, replaceable_output
-    from bopdist_eval.io import check_output_file, check_output_folder, check_outputs, incomplete_run_note
+    from bopdist_eval.evaluate.runner import eval_run_config, is_json_out, output_paths, replaceable_output
+    from bopdist_eval.io import (MANIFEST_NAME, check_output_file, check_output_folder, check_outputs,
+                                 incomplete_run_note)
 
     out = args.out
     if out is None:
@@ -415,6 +416,19 @@ def _check_score_outputs(args, paths: list[Path]) -> None:
     if len(paths) > 1 and is_json_out(out):
         raise CommandError(f"--out {out}: several results files need a folder, not a .json file")
     planned = output_paths([path.stem for path in paths], out)
+    for output in planned:
+        if output.name == MANIFEST_NAME:  # the folder's manifest: written over by the run itself
+            if len(paths) == 1 and is_json_out(out):
+                raise CommandError(f"--out {out}: {MANIFEST_NAME} is the name of the manifest bopdist keeps in its "
+                                   "output folders; give another name")
+            source = next(path for path in paths if path.stem == Path(MANIFEST_NAME).stem)
+            raise CommandError(f"{source}: its name gives the output {output}, the name of the manifest bopdist keeps "
+                               "in its output folders; rename the results file")
+    run_config = eval_run_config(planned[0].parent)
+    existing = [path for path in planned if path.exists()]
+    if run_config is not None and existing:
+        raise CommandError(f"--out {out}: would replace {existing[0]}, an output of the bopdist eval run of "
+                           f"{run_config} (not replaced); give another --out")
     check_outputs(planned, inputs=paths, given=out)
     if len(paths) == 1 and is_json_out(out):
         check_output_file(out, replaceable=replaceable_output)

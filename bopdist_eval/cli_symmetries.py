@@ -3,7 +3,8 @@
 Writes ``<dataset>/distrib_candidates/obj_XXXXXX.json`` (or ``--out DIR``) and a report
 ``symmetries_report.md`` beside them (SPEC §5, "Candidates C_o"; see
 :mod:`bopdist_eval.geometry.partial_symmetry`). Objects whose file exists are skipped unless
-``--overwrite``, so an interrupted run resumes.
+``--overwrite``, so an interrupted run resumes; a file made with other search parameters, or one
+that cannot be read, is computed again with a ``bopdist: warning:`` line.
 
 Wired into :mod:`bopdist_eval.cli` (``add_symmetries_parser``, ``run_symmetries``). Errors a
 user can fix raise :class:`DataFileError` (one line; ``bopdist`` prints it, exit 2).
@@ -26,15 +27,16 @@ def add_symmetries_parser(subparsers) -> argparse.ArgumentParser:
         "symmetries", help="candidate symmetries (global + partial) of each object, for GT distributions",
         description="Search every object model for rigid transforms that map most of its surface onto "
                     "itself (global and partial symmetries) and write the candidate set C_o per object "
-                    "(models_info's symmetries always included). Existing files are skipped unless "
-                    "--overwrite. It writes only obj_XXXXXX.json and symmetries_report.md, never a model "
+                    "(models_info's symmetries always included). Existing files made with the same search "
+                    "parameters are skipped unless --overwrite (others, and unreadable ones, are computed "
+                    "again, with a warning). It writes only obj_XXXXXX.json and symmetries_report.md, never a model "
                     "(.ply) or models_info.json.")
     add_dataset_arguments(parser, split=False)
     parser.add_argument("--objects", nargs="+", type=int, default=None, metavar="OBJ_ID",
                         help="object ids (default: all in models_info)")
     parser.add_argument("--out", default=None, type=Path,
                         help="output folder (default: <dataset>/distrib_candidates)")
-    parser.add_argument("--overwrite", action="store_true", help="recompute objects whose file exists")
+    parser.add_argument("--overwrite", action="store_true", help="recompute objects whose file exists (with the same search parameters)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no report table")
     search = parser.add_argument_group("search parameters (defaults: SymmetrySearchParams)")
     search.add_argument("--eps-d", type=float, default=None,

@@ -21,8 +21,9 @@ def add_tables_parser(subparsers) -> argparse.ArgumentParser:
                     "tables as OUT/tables/*.{csv,md,tex} (and a standalone OUT/tables/tables.tex), precision/recall "
                     "curves, ablation plots and SO(3) plots as OUT/figures/*.png. RUN: a `bopdist eval --out` folder "
                     "or a `bopdist score`/`score-distrib` JSON (those of one method merge). It writes only "
-                    "under OUT/tables and OUT/figures, and refuses an OUT whose tables/ or figures/ holds a RUN "
-                    "or the --sweep folder.")
+                    "under OUT/tables and OUT/figures (each with a .bopdist-outputs.json manifest of its files), "
+                    "refuses an OUT whose tables/ or figures/ holds a RUN or the --sweep folder, and replaces no "
+                    "file there that a tables run did not write.")
     parser.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run folder(s) or score JSON file(s)")
     parser.add_argument("--sweep", default=None, type=Path, help="a `bopdist sweep --out` folder (ablation table)")
     parser.add_argument("--reported", action="store_true",

@@ -36,6 +36,7 @@ from typing import Protocol
 
 import numpy as np
 
+from bopdist_eval.data.checks import first_non_rotation
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import PoseResults, write_results
 from bopdist_eval.evaluate.bop19 import score_bop19
@@ -202,7 +203,7 @@ def check_run_folder(out_dir: str | os.PathLike) -> None:
 
 
 def _check_prediction(prediction: PosePrediction, weights: np.ndarray, where: str) -> None:
-    """A method's output must be n finite poses with n scores and n weights."""
+    """A method's output must be n finite poses (R rotations) with n scores and n weights (>= 0)."""
     n = len(prediction.R)
     arrays = {"R": (np.asarray(prediction.R), (n, 3, 3)), "t": (np.asarray(prediction.t), (n, 3)),
               "scores": (np.asarray(prediction.scores), (n,)), "weights": (np.asarray(weights), (n,))}
@@ -211,6 +212,12 @@ def _check_prediction(prediction: PosePrediction, weights: np.ndarray, where: st
             raise DataFileError(f"{where}: {name} has shape {array.shape}, expected {shape}")
         if not np.all(np.isfinite(array)):
             raise DataFileError(f"{where}: {name} has non-finite values")
+    negative = np.flatnonzero(np.asarray(weights) < 0)
+    if len(negative):
+        raise DataFileError(f"{where}: weight {negative[0]} is negative ({float(np.asarray(weights)[negative[0]])!r})")
+    bad = first_non_rotation(np.asarray(prediction.R, dtype=np.float64))
+    if bad is not None:
+        raise DataFileError(f"{where}: R {bad[0]} {bad[1]}")
 
 
 def _predict_image(method: PoseDistributionMethod, dataset: BopDataset, image, boxes) -> dict:
@@ -252,8 +259,9 @@ def record_problem(record, image) -> str | None:
     """Why a cache record cannot stand for ``image``'s predictions (None: it can).
 
     A record (what :func:`_predict_image` returns, as JSON) holds scene_id and im_id (the image's),
-    rows (obj_id and inst_id of a valid GT of the image, finite score and weight, R of 9 and t of 3
-    finite numbers), time, crop_seconds (one per valid GT) and stages (stage -> seconds).
+    rows (obj_id and inst_id of a valid GT of the image, finite score, weight >= 0, R of 9 finite
+    numbers that make a rotation and t of 3 finite numbers), time, crop_seconds (one per valid GT)
+    and stages (stage -> seconds).
     """
     if not isinstance(record, dict):
         return f"expected a JSON object, found {type(record).__name__}"
@@ -275,6 +283,12 @@ def record_problem(record, image) -> str | None:
                 and _finite_numbers([row.get("score"), row.get("weight")])
                 and _finite_numbers(row.get("R"), 9) and _finite_numbers(row.get("t"), 3)):
             return f"row {index} malformed (obj_id and inst_id of a target instance, finite score, weight, R[9], t[3])"
+        if row["weight"] < 0:
+            return f"row {index}: negative weight {row['weight']!r}"
+    if record["rows"]:
+        bad = first_non_rotation(np.array([row["R"] for row in record["rows"]], dtype=np.float64).reshape(-1, 3, 3))
+        if bad is not None:
+            return f"row {bad[0]}: R {bad[1]}"
     return None
 
 

@@ -38,11 +38,29 @@ class ResultName:
         return cls(match["method"], match["dataset"], match["split"])
 
 
+def eval_run_config(folder: str | Path) -> Path | None:
+    """``folder/config.json`` when it is the config.json of a ``bopdist eval`` run (the folder holds
+    that run's outputs: predictions.csv, single.json, distrib.json, ...), else None."""
+    from bopdist_eval.evaluate.harness import is_run_config
+
+    config = Path(folder) / "config.json"
+    if not config.is_file():
+        return None
+    try:
+        return config if is_run_config(read_json(config)) else None
+    except (DataFileError, OSError):
+        return None
+
+
 def scan_results_paths(paths) -> tuple[list[Path], list[str]]:
     """Files as given; a folder stands for the ``*.csv`` results files in it (sorted), without the
     hidden ones (``.X.csv.<random>.tmp.csv``: a temporary file left by a killed write) and those
     the tool wrote there itself (listed in the folder's :data:`~bopdist_eval.io.MANIFEST_NAME`,
     e.g. ``leaderboard.csv`` and the per-object tables of ``bopdist score DIR --out DIR2``).
+
+    The files of a ``bopdist eval`` run folder (its config.json is an eval run's, :func:`eval_run_config`:
+    predictions.csv is that run's output, scored already) are skipped too. ``.csv`` matches in any case
+    (``X.CSV``).
 
     Returns (paths, notes): one note per folder and reason, naming the files skipped, and one for a
     folder whose manifest says the run writing there did not finish (a killed run: partial outputs).
@@ -50,14 +68,19 @@ def scan_results_paths(paths) -> tuple[list[Path], list[str]]:
     out, notes = [], []
     for path in map(Path, paths):
         if path.is_dir():
-            found, hidden, own = [], [], []
+            found, hidden, own, run_files = [], [], [], []
             manifest = read_manifest(path)
             listed = set(manifest["files"]) if manifest else set()
-            for candidate in sorted(path.glob("*.csv")):
+            run_config = eval_run_config(path)
+            for candidate in sorted(path.iterdir()):
+                if candidate.suffix.lower() != ".csv":
+                    continue
                 if candidate.name.startswith("."):
                     hidden.append(candidate.name)
                 elif candidate.name in listed:
                     own.append(candidate.name)
+                elif run_config is not None:
+                    run_files.append(candidate.name)
                 else:
                     found.append(candidate)
             folder_notes = []
@@ -71,6 +94,10 @@ def scan_results_paths(paths) -> tuple[list[Path], list[str]]:
                 folder_notes.append(f"{path}: skipped {', '.join(own)}: outputs of "
                                     f"{manifest.get('written_by', 'bopdist')} (listed in {path / MANIFEST_NAME}), "
                                     "not results files")
+            if run_files:
+                folder_notes.append(f"{path}: skipped {', '.join(run_files)}: files of a bopdist eval run "
+                                    f"({run_config} is an eval run's config.json), not results files; give a file "
+                                    "by its path to score it")
             if not found:
                 # The notes say why each .csv was skipped; with nothing left they are the error's reason.
                 reasons = "; ".join(note.removeprefix(f"{path}: ") for note in folder_notes if note != incomplete)
@@ -167,7 +194,11 @@ def leaderboard(scores) -> pd.DataFrame:
 
 
 def write_score(score, out_json: Path) -> list[Path]:
-    """OUT.json plus a CSV beside it (per-object table) — both written atomically."""
+    """OUT.json plus a CSV beside it (per-object table) — both written atomically.
+
+    The JSON's ``"seconds"`` is the scoring's wall time, kept on purpose: it is the one field in which
+    a rerun after kill -9 differs from an uninterrupted run (tests/robustness/test_kill_score.py sets
+    it aside)."""
     out_json = Path(out_json)
     atomic_write_json(out_json, score.to_dict())
     csv_path = out_json.with_suffix(".csv")
@@ -216,12 +247,16 @@ def output_paths(names, out: Path) -> list[Path]:
 
 def replaceable_output(path: Path) -> bool:
     """Whether an existing file at an output path of :func:`write_outputs` is one this command wrote
-    (and may replace): listed in its folder's manifest, a score JSON, the per-object CSV beside
-    one, or a leaderboard with the columns this tool writes (outputs of runs from before the manifest)."""
+    (and may replace): listed in its folder's manifest written by ``bopdist score``/``score-distrib``, a
+    score JSON, the per-object CSV beside one, or a leaderboard with the columns this tool writes
+    (outputs of runs from before the manifest). Nothing in a ``bopdist eval`` run folder
+    (:func:`eval_run_config`) is: its single.json and distrib.json are that run's outputs."""
     path = Path(path)
+    if eval_run_config(path.parent) is not None:  # eval's single.json/distrib.json look like score JSONs
+        return False
     manifest = read_manifest(path.parent)
     if manifest is not None and path.name in manifest["files"]:
-        return True
+        return str(manifest.get("written_by", "")).startswith("bopdist score")
     if is_json_out(path):
         return _is_score_json(path)
     if path.name == LEADERBOARD_NAME:  # a leaderboard or a GT-source comparison table

@@ -40,6 +40,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -50,7 +51,7 @@ from bopdist_eval.geometry.rotations import axis_angle_matrix
 from bopdist_eval.geometry.surface import sample_surface
 from bopdist_eval.geometry.symmetries import SymmetryParams, symmetry_transforms
 from bopdist_eval.data.checks import numbers, rigid_transforms
-from bopdist_eval.io import DataFileError, atomic_write_text, read_json
+from bopdist_eval.io import DataFileError, DataFileWarning, atomic_write_text, read_json
 
 CANDIDATES_FORMAT = "bopdist-candidates/1"
 REPORT_NAME = "symmetries_report.md"
@@ -1127,7 +1128,9 @@ def write_dataset_candidates(dataset, out_dir: str | Path | None = None, obj_ids
     """Candidates files of a dataset's objects (default folder <dataset>/distrib_candidates).
 
     ``dataset`` is a BopDataset (models_info, mesh(obj_id), models_dir, path). Objects whose
-    file exists are skipped unless ``overwrite``; the report covers every file in the folder.
+    file exists are skipped unless ``overwrite``, where that file is readable and was made with the
+    same search parameters (else it is computed again, with a DataFileWarning); the report covers
+    every readable file in the folder.
     """
     from tqdm import tqdm
 
@@ -1144,8 +1147,11 @@ def write_dataset_candidates(dataset, out_dir: str | Path | None = None, obj_ids
     for obj_id in bar:
         path = candidates_path(out_dir, obj_id)
         if path.exists() and not overwrite:
-            skipped.append(obj_id)
-            continue
+            problem = _reusable_problem(path, obj_id, params)
+            if problem is None:
+                skipped.append(obj_id)
+                continue
+            warnings.warn(f"{problem}; obj_id {obj_id} is computed again", DataFileWarning)
         bar.set_postfix(obj=obj_id)
         mesh_file = Path(dataset.models_dir) / f"obj_{obj_id:06d}.ply"
         entry = models_info[obj_id]
@@ -1167,9 +1173,36 @@ def write_dataset_candidates(dataset, out_dir: str | Path | None = None, obj_ids
         written.append(obj_id)
         seconds[obj_id] = result.seconds
     report_path = out_dir / REPORT_NAME
-    files = sorted(out_dir.glob("obj_*.json"))
-    atomic_write_text(report_path, symmetry_report([read_candidates(file) for file in files]))
+    readable = []
+    for file in sorted(out_dir.glob("obj_*.json")):
+        try:
+            readable.append(read_candidates(file))
+        except DataFileError as error:  # another object's file (this run's are readable): not in the report
+            warnings.warn(f"{error}; left out of {report_path.name}", DataFileWarning)
+    atomic_write_text(report_path, symmetry_report(readable))
     return CandidatesRun(out_dir, written, skipped, report_path, seconds)
+
+
+#: Search parameters that do not change a result (left out when an earlier file is compared).
+_RESULT_NEUTRAL_PARAMS = ("workers",)
+
+
+def _reusable_problem(path: Path, obj_id: int, params: SymmetrySearchParams) -> str | None:
+    """Why the existing candidates file ``path`` cannot stand for this run (None: it can): it is
+    unreadable, another object's, or made with other search parameters."""
+    try:
+        written = read_candidates(path)
+    except DataFileError as error:
+        return f"{error}: not a usable output of an earlier run"
+    if written.obj_id != obj_id:
+        return f"{path}: holds obj_id {written.obj_id}, not {obj_id}"
+    wanted = json.loads(json.dumps(params.to_json()))
+    changed = [f"{name} {json.dumps(written.params.get(name))} (now {json.dumps(value)})"
+               for name, value in wanted.items()
+               if name not in _RESULT_NEUTRAL_PARAMS and written.params.get(name) != value]
+    if changed:
+        return f"{path}: made with other search parameters: {', '.join(changed)}"
+    return None
 
 
 def symmetry_report(candidates: list[Candidates]) -> str:

@@ -285,6 +285,29 @@ def default_out_root(dataset: BopDataset) -> Path:
     return dataset.path / f"{dataset.params.split_dir(dataset.split)}_gtinfo"
 
 
+#: What marks a folder as a dataset's scene folder (its inputs): never an output folder of gt-info.
+DATASET_SCENE_ENTRIES = ("scene_gt.json", "scene_camera.json", "rgb", "depth", "gray")
+
+
+def _dataset_scene_entry(folder: Path, names=DATASET_SCENE_ENTRIES) -> Path | None:
+    """The first of a dataset scene folder's own entries (``names``) that ``folder`` holds, or None."""
+    for name in names:
+        if (folder / name).exists():
+            return folder / name
+    return None
+
+
+def _check_out_root(dataset: BopDataset, out_root: Path) -> None:
+    """Refuse an out root that is a dataset's scene folder or lies inside one (the scenes would be
+    nested among that scene's files). Only the scene's JSON files mark a folder above --out as a
+    scene (a home folder may well hold a folder named depth)."""
+    for folder in (out_root.resolve(), *out_root.resolve().parents):
+        entry = _dataset_scene_entry(folder, ("scene_gt.json", "scene_camera.json"))
+        if entry is not None:
+            raise DataFileError(f"{out_root}: inside the dataset scene folder {folder} (it holds {entry.name}); "
+                                f"--out names a folder of scene folders, e.g. the default {default_out_root(dataset)}")
+
+
 def _written_info(info_path: Path, warn: bool = True) -> dict | None:
     """The scene_gt_info.json an earlier run wrote (a JSON object), or None when there is none; one that
     cannot be read is ignored (the scene is computed again), with a DataFileWarning naming it if ``warn``."""
@@ -326,7 +349,9 @@ def write_gt_info(dataset: BopDataset, out_root: str | os.PathLike | None = None
     """Render masks and scene_gt_info.json for the scenes of ``dataset`` (all by default).
 
     out_root: folder of the scene folders (default :func:`default_out_root`; the split folder
-    itself writes in place, which needs ``overwrite`` where the dataset has files).
+    itself writes in place, which needs ``overwrite`` where the dataset has files; a scene folder
+    of another split or dataset there (scene_gt.json, rgb/, ...) needs ``overwrite``; an out root
+    inside a scene folder is refused).
     im_ids: restrict each scene to these images (its scene_gt_info.json then keeps the entries
     of other images already written there). A scene whose outputs are complete is skipped unless
     ``overwrite``.
@@ -335,6 +360,7 @@ def write_gt_info(dataset: BopDataset, out_root: str | os.PathLike | None = None
 
     out_root = Path(out_root) if out_root is not None else default_out_root(dataset)
     in_place = out_root.resolve() == dataset.split_path.resolve()
+    _check_out_root(dataset, out_root)
     scene_ids = sorted(scene_ids) if scene_ids is not None else dataset.scene_ids
     wanted_images = set(im_ids) if im_ids is not None else None
     summary = GtInfoSummary(out_root)
@@ -346,6 +372,11 @@ def write_gt_info(dataset: BopDataset, out_root: str | os.PathLike | None = None
         dataset.scene_camera(scene_id)  # read (and checked) now: a bad camera stops the run before it renders
         images = sorted(im for im in scene_gt if wanted_images is None or im in wanted_images)
         scene_out = out_root / f"{scene_id:06d}"
+        foreign = None if in_place else _dataset_scene_entry(scene_out)
+        if foreign is not None and not overwrite:  # e.g. --out another split's folder: its scenes are data
+            raise DataFileError(f"{scene_out}: a dataset's scene folder (it holds {foreign.name}), not this "
+                                f"split's; pass --overwrite to write its scene_gt_info.json and masks anyway, or "
+                                f"write to a derived folder (the default {default_out_root(dataset)})")
         if not overwrite and _scene_complete(scene_out, scene_gt, images):
             summary.scenes_skipped.append(scene_id)
             continue

@@ -4,17 +4,29 @@
     OUT/tables/tables.tex        standalone LaTeX document that \\input's the fragments
     OUT/tables/instances/*.csv   per-instance P/R of each run (re-scored; the bootstrap's input)
     OUT/figures/pr_curves.png, ablation.png, so3_<scene>_<im>_<gt_id>.png
+
+Every file is made in a staging folder first (``OUT/.bopdist-tables-staging.<random>``) and moved
+into place only when no file at those names is someone else's: each of OUT/tables,
+OUT/tables/instances and OUT/figures keeps a manifest (:data:`~bopdist_eval.io.MANIFEST_NAME`) of
+the files ``bopdist tables`` wrote there, and a file it does not list is not replaced (one from a
+run before the manifest is recognised by its name, in a folder without a manifest; see
+:func:`replaceable_report_file`).
 """
 
 from __future__ import annotations
 
+import os
+import re
+import shutil
+import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from bopdist_eval.io import atomic_write_text
+from bopdist_eval.io import (MANIFEST_NAME, DataFileError, atomic_write_text, read_manifest, remove_stale_temporaries,
+                             write_manifest)
 from bopdist_eval.report import figures
 from bopdist_eval.report.formats import latex_document, write_table
 from bopdist_eval.report.runs import InstanceScorer, Run, Sweep
@@ -49,13 +61,89 @@ def _probabilities(scores: np.ndarray) -> np.ndarray:
     return clipped / clipped.sum() if clipped.sum() > 0 else np.full(len(scores), 1.0 / max(1, len(scores)))
 
 
+STAGING_PREFIX = ".bopdist-tables-staging."
+
+#: The names a ``bopdist tables`` run from before the manifest wrote, by folder (relative to OUT).
+_TABLE_NAMES = ("distribution", "best_pose", "ablation", "per_object", "per_visibility")
+_PRE_MANIFEST_NAMES = {
+    "tables": re.compile(rf"^(({'|'.join(_TABLE_NAMES)})\.(csv|md|tex)|tables\.tex)$"),
+    "figures": re.compile(r"^(pr_curves|ablation|so3_\d{6}_\d{6}_\d+)\.png$"),
+    "tables/instances": re.compile(r"^[A-Za-z0-9_.-]+\.csv$"),
+}
+_INSTANCE_HEADER = "scene_id,im_id,gt_id,obj_id,"
+#: How each kind of file of a run from before the manifest begins (its name alone is not enough).
+_PRE_MANIFEST_STARTS = {".png": (b"\x89PNG\r\n\x1a\n",), ".md": (b"**",),
+                        ".tex": (b"\\begin{table}", b"\\documentclass{article}"),
+                        ".csv": (b"rank,method,", b"method,", b"source,parameter,", b"obj_id,method,",
+                                 b"visib_fract,method,")}
+
+
+def replaceable_report_file(path: Path, out: Path) -> bool:
+    """Whether an existing ``path`` (under OUT/tables or OUT/figures) is one ``bopdist tables`` wrote:
+    listed in its folder's manifest by ``bopdist tables``; in a folder without a manifest (a run from
+    before it), a file of a name it writes that begins as that file does: a table (csv with one of the
+    tables' first columns, md, tex fragment) or tables.tex, a figure that is a PNG file, an instance
+    table whose header is the per-instance table's."""
+    path, out = Path(path), Path(out)
+    if not path.is_file():
+        return False
+    manifest = read_manifest(path.parent)
+    if manifest is not None:
+        return manifest.get("written_by") == "bopdist tables" and path.name in manifest["files"]
+    folder = path.parent.relative_to(out).as_posix()
+    pattern = _PRE_MANIFEST_NAMES.get(folder)
+    if pattern is None or not pattern.match(path.name):
+        return False
+    with open(path, "rb") as handle:
+        start = handle.read(64)
+    if folder == "tables/instances":
+        return start.startswith(_INSTANCE_HEADER.encode())
+    return start.startswith(_PRE_MANIFEST_STARTS[path.suffix])
+
+
 def write_report(runs: list[Run], out: str | Path, sweep: Sweep | None = None,
                  params: ReportParams = ReportParams()) -> ReportSummary:
-    """Write the tables and figures of the module docstring for ``runs`` (and a sweep)."""
+    """Write the tables and figures of the module docstring for ``runs`` (and a sweep): made in a
+    staging folder, then moved into OUT/tables and OUT/figures when none of them would replace a file
+    that ``bopdist tables`` did not write (:func:`replaceable_report_file`; else DataFileError, and
+    nothing is written there)."""
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(f"{STAGING_PREFIX}*"):  # left by a killed run
+        if stale.is_dir() and not stale.is_symlink():
+            shutil.rmtree(stale, ignore_errors=True)
+    staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
+    try:
+        summary = _write_report(runs, staging, sweep, params, cache_dir=out / "tables" / "instances" / "cache")
+        moves = [(path, out / path.relative_to(staging)) for path in summary.written]
+        for _, final in moves:
+            if final.exists() or final.is_symlink():
+                if not replaceable_report_file(final, out):
+                    raise DataFileError(f"{final}: an existing file that bopdist tables did not write (not "
+                                        f"replaced; {final.parent} has no {MANIFEST_NAME} listing it); move it "
+                                        "away or give another --out")
+        folders: dict[Path, list[str]] = {}
+        for _, final in moves:
+            folders.setdefault(final.parent, []).append(final.name)
+        for folder, names in folders.items():
+            folder.mkdir(parents=True, exist_ok=True)
+            remove_stale_temporaries(folder / MANIFEST_NAME)
+            write_manifest(folder, "tables", names, complete=False)
+        for staged, final in moves:
+            os.replace(staged, final)
+        for folder, names in folders.items():
+            write_manifest(folder, "tables", names, complete=True)
+        summary.written = [final for _, final in moves]
+        return summary
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _write_report(runs: list[Run], out: Path, sweep: Sweep | None, params: ReportParams,
+                  cache_dir: Path) -> ReportSummary:
     tables_dir, figures_dir = out / "tables", out / "figures"
     summary = ReportSummary()
-    scorer = InstanceScorer(cache_dir=tables_dir / "instances" / "cache")
+    scorer = InstanceScorer(cache_dir=cache_dir)
 
     types, instance_tables, intervals = {}, {}, {}
     for run in runs:

@@ -15,20 +15,26 @@ random in-plane rotation, scale and centre jitter (exact augmentations, drawn pe
 Object coordinates come from the training depth (exact in BOP PBR-style splits, see
 ``bopdist_eval.synth.dataset.object_coordinates``): ``x_m = R^T (z K^-1 (u, v, 1) - t)``, warped
 into the crop with nearest-neighbour sampling so every crop pixel keeps a real surface point.
-Resumable: scenes are written to ``parts/`` as they finish and joined at the end.
+Resumable: scenes are written to ``parts/`` as they finish (with ``parts/params.json``, the
+parameters they were cut with; parts of other parameters are dropped with a warning) and joined
+at the end; each .npy file is renamed into place once whole, and crops.json is written last, so
+a killed run leaves nothing a rerun trusts. Only a new, empty folder or one of ours (crops.json
+or parts/params.json) is written into; only our files are removed from it.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
+import re
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from bopdist_eval.data.datasets import BopDataset
-from bopdist_eval.io import DataFileError, atomic_write_json, read_json
+from bopdist_eval.io import (DataFileError, DataFileWarning, atomic_path, atomic_write_json, read_json,
+                             remove_stale_temporaries)
 from methods.corr2distrib.crops import crop_camera, warp
 
 RECORD_DTYPE = np.dtype([("scene_id", "<i4"), ("im_id", "<i4"), ("gt_id", "<i4"), ("obj_id", "<i4"),
@@ -136,6 +142,7 @@ def prepare_crops(dataset: BopDataset, out_dir, params: CropParams = CropParams(
 
     out_dir = Path(out_dir)
     meta = {"version": CROPS_VERSION, "dataset": str(dataset.split_path), "params": asdict(params)}
+    check_crops_folder(out_dir)
     if (out_dir / "crops.json").exists():
         existing = read_json(out_dir / "crops.json")
         if {k: existing.get(k) for k in meta} == meta:
@@ -144,12 +151,26 @@ def prepare_crops(dataset: BopDataset, out_dir, params: CropParams = CropParams(
                             f"({existing.get('params')}); remove the folder or pick another one")
     parts = out_dir / "parts"
     parts.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(parts, every_file=True)
+    if (parts / "params.json").exists():
+        try:
+            previous = read_json(parts / "params.json")
+        except DataFileError:
+            previous = None
+        if previous != meta:
+            stale = _part_files(parts)
+            if stale:
+                was = previous.get("params") if isinstance(previous, dict) else "unreadable"
+                warnings.warn(f"{parts / 'params.json'}: the {len(stale)} prepared scene(s) there were cut with other "
+                              f"parameters ({was}), not {asdict(params)}; cut again", DataFileWarning, stacklevel=2)
+            for path in stale:
+                path.unlink()
     atomic_write_json(parts / "params.json", meta)
     low, scale = _coordinate_boxes(dataset)
     scenes = dataset.scene_ids
     for scene_id in tqdm(scenes, desc="training crops (scenes)", disable=not progress):
         part = parts / f"{scene_id:06d}.npz"
-        if part.exists():
+        if part.exists() and _part_is_whole(part, params.size):
             continue
         info = read_json(dataset.scene_path(scene_id) / "scene_gt_info.json")
         rgbs, coords, masks, records = [], [], [], []
@@ -160,11 +181,10 @@ def prepare_crops(dataset: BopDataset, out_dir, params: CropParams = CropParams(
                 target.extend(items)
         record_array = np.array(records, dtype=RECORD_DTYPE) if records else np.zeros(0, RECORD_DTYPE)
         S = params.size
-        tmp = part.with_suffix(".tmp.npz")
-        np.savez(tmp, rgb=np.array(rgbs, np.uint8).reshape(-1, S, S, 3),
-                 coords=np.array(coords, np.uint8).reshape(-1, S, S, 3),
-                 masks=np.array(masks, np.uint8).reshape(-1, S, S), records=record_array)
-        tmp.replace(part)
+        with atomic_path(part) as tmp:
+            np.savez(tmp, rgb=np.array(rgbs, np.uint8).reshape(-1, S, S, 3),
+                     coords=np.array(coords, np.uint8).reshape(-1, S, S, 3),
+                     masks=np.array(masks, np.uint8).reshape(-1, S, S), records=record_array)
     # Join the scenes into memory-mappable arrays.
     files = [np.load(parts / f"{scene_id:06d}.npz") for scene_id in scenes]
     total = sum(len(f["records"]) for f in files)
@@ -175,21 +195,83 @@ def prepare_crops(dataset: BopDataset, out_dir, params: CropParams = CropParams(
     arrays = {"rgb": ((total, S, S, 3), np.uint8), "coords": ((total, S, S, 3), np.uint8),
               "masks": ((total, S, S), np.uint8)}
     for name, (shape, dtype) in arrays.items():
-        target = np.lib.format.open_memmap(out_dir / f"{name}.npy", mode="w+", dtype=dtype, shape=shape)
-        offset = 0
-        for f in files:
-            block = f[name]
-            target[offset:offset + len(block)] = block
-            offset += len(block)
-        target.flush()
-        del target
-    np.save(out_dir / "records.npy", np.concatenate([f["records"] for f in files]))
+        remove_stale_temporaries(out_dir / f"{name}.npy")
+        with atomic_path(out_dir / f"{name}.npy") as tmp:
+            target = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
+            offset = 0
+            for f in files:
+                block = f[name]
+                target[offset:offset + len(block)] = block
+                offset += len(block)
+            target.flush()
+            del target
+    remove_stale_temporaries(out_dir / "records.npy")
+    with atomic_path(out_dir / "records.npy") as tmp:
+        np.save(tmp, np.concatenate([f["records"] for f in files]))
     meta["crops"] = int(total)
     meta["coord_min"] = {str(k): v.tolist() for k, v in low.items()}
     meta["coord_scale"] = {str(k): v.tolist() for k, v in scale.items()}
     atomic_write_json(out_dir / "crops.json", meta)
-    shutil.rmtree(parts)
+    for f in files:
+        f.close()
+    for path in _part_files(parts) + [parts / "params.json"]:
+        path.unlink(missing_ok=True)
+    try:
+        parts.rmdir()  # only when nothing else is in it
+    except OSError:
+        pass
     return load_crops(out_dir)
+
+
+_PART_NAME = re.compile(r"^[0-9]{6}(\.tmp)?\.npz$")  # (.tmp: left by earlier versions)
+
+
+def _part_files(parts: Path) -> list[Path]:
+    """The scene parts we write in ``parts`` (NNNNNN.npz), sorted."""
+    if not parts.is_dir():
+        return []
+    return sorted(path for path in parts.iterdir() if _PART_NAME.match(path.name) and path.is_file())
+
+
+def _part_is_whole(part: Path, size: int) -> bool:
+    """Whether a scene part can be joined (else a warning: it is cut again)."""
+    try:
+        with np.load(part) as f:
+            n = len(f["records"])
+            ok = (f["records"].dtype == RECORD_DTYPE and f["rgb"].shape == (n, size, size, 3)
+                  and f["coords"].shape == (n, size, size, 3) and f["masks"].shape == (n, size, size))
+    except Exception:  # noqa: BLE001 - a truncated or foreign file: cut the scene again
+        ok = False
+    if not ok:
+        warnings.warn(f"{part}: not a readable part of {size} px crops; cut again", DataFileWarning, stacklevel=3)
+    return ok
+
+
+def _is_our_crops_json(path: Path) -> bool:
+    try:
+        content = read_json(path)
+    except (DataFileError, OSError):
+        return False
+    return isinstance(content, dict) and "version" in content and isinstance(content.get("params"), dict)
+
+
+def check_crops_folder(out_dir, option: str | None = None) -> None:
+    """Refuse a crops folder that is neither new, empty, nor one of ours (it holds crops.json or
+    parts/params.json written by :func:`prepare_crops`): a dataset's or a user's folder would get
+    rgb.npy, coords.npy, ... written into it. Raises :class:`DataFileError`."""
+    out_dir = Path(out_dir)
+    where = f"{option} {out_dir}" if option else str(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise DataFileError(f"{where}: is a file, not a folder")
+    if not out_dir.is_dir():
+        return
+    if _is_our_crops_json(out_dir / "crops.json") or _is_our_crops_json(out_dir / "parts" / "params.json"):
+        return
+    entries = [entry for entry in out_dir.iterdir()
+               if not (entry.name == "parts" and entry.is_dir() and not any(entry.iterdir()))]
+    if entries:
+        raise DataFileError(f"{where}: not empty and holds no prepared crops (no crops.json or parts/params.json); "
+                            "give a new or empty folder for the training crops")
 
 
 def load_crops(out_dir) -> CropSet:

@@ -34,8 +34,9 @@ from torch.nn import functional as F
 
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.geometry.surface import sample_surface
-from bopdist_eval.io import DataFileError, atomic_path, atomic_write_text, check_output_folder, check_outputs
-from methods.corr2distrib.data import CropParams, CropSet, prepare_crops
+from bopdist_eval.io import (DataFileError, atomic_path, atomic_write_text, check_output_file, check_output_folder,
+                             check_outputs)
+from methods.corr2distrib.data import CropParams, CropSet, check_crops_folder, prepare_crops
 from methods.corr2distrib.model import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build_networks, file_sha256,
                                         load_checkpoint)
 from methods.corr2distrib.networks import frames_from_output, parameter_count
@@ -411,6 +412,15 @@ def write_loss_csv(history: list[list[float]], path: Path) -> None:
     atomic_write_text(path, buffer.getvalue())
 
 
+def _is_our_checkpoint(path) -> bool:
+    """Whether ``path`` is a Corr2Distrib checkpoint (any version): an earlier ``--install`` may be replaced."""
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - not a weights-only checkpoint: someone else's file
+        return False
+    return isinstance(checkpoint, dict) and checkpoint.get("format") == CHECKPOINT_FORMAT
+
+
 def run_cli(args) -> int:
     """``bopdist train corr2distrib``: train (or resume), then optionally install model.pt."""
     import shutil
@@ -427,8 +437,16 @@ def run_cli(args) -> int:
     outputs = [out / name for name in ("last.pt", "model.pt", "losses.csv", "losses.png", "train_summary.txt")]
     check_output_folder(out, "--out" if args.out else None)
     check_outputs(outputs, inputs=[config.init] if config.init else [], given=out)
+    if args.crops is not None:
+        check_output_folder(args.crops, "--crops")
+        check_crops_folder(args.crops, "--crops")
+        check_outputs([args.crops / name for name in ("rgb.npy", "coords.npy", "masks.npy", "records.npy",
+                                                      "crops.json")] + outputs,
+                      inputs=[config.init] if config.init else [], given=args.crops, option="--crops")
     if args.install is not None:
         check_outputs([args.install], inputs=([config.init] if config.init else []) + outputs, option="--install")
+        # Replaced only when it is a checkpoint of ours (an earlier install), checked before training.
+        check_output_file(args.install, "--install", replaceable=_is_our_checkpoint)
     model = train(dataset, out, config, crops_dir=args.crops, progress=not args.quiet)
     print((out / "train_summary.txt").read_text().strip())
     print(f"wrote {out}/last.pt, model.pt, losses.csv, losses.png")

@@ -102,6 +102,18 @@ def test_a_method_returning_non_finite_poses_is_named(synth_root, tmp_path):
         run_evaluation(Broken(), BopDataset(synth_root, "synth", "test"), tmp_path / "run", progress=False)
 
 
+def test_a_method_returning_a_non_rotation_or_a_negative_weight_is_named():
+    from bopdist_eval.evaluate.harness import _check_prediction
+
+    where = "broken: scene 1, image 0, instance 2"
+    t, scores = np.array([[0.0, 0.0, 500.0]]), np.array([1.0])
+    with pytest.raises(DataFileError, match=r"^broken: scene 1, image 0, instance 2: R 0 is not a rotation"):
+        _check_prediction(PosePrediction(2 * np.eye(3)[None], t, scores), np.ones(1), where)
+    with pytest.raises(DataFileError, match=r"^broken: scene 1, image 0, instance 2: weight 0 is negative"):
+        _check_prediction(PosePrediction(np.eye(3)[None], t, scores), -np.ones(1), where)
+    _check_prediction(PosePrediction(np.eye(3)[None], t, scores), np.zeros(1), where)  # weight 0 is fine
+
+
 def test_gt_crop_boxes_from_a_gt_info_root(synth_root, tmp_path):
     """A split whose scene_gt_info.json has no boxes (the real T-LESS slice's has visib_fract only)
     is refused with the way out; boxes from a `bopdist gt-info --out` folder crop the same."""

@@ -72,6 +72,9 @@ def test_sweep_reuses_stage1_and_executors_agree(trained, test_split, tmp_path):
                   values=SMALL, progress=False)
 
 
+# Ray's start-up alone is ~20 s: the optional cluster executor runs with the slow checks (`make test-slow`);
+# the process and serial executors are compared in `make test` (test_sweep_reuses_stage1_and_executors_agree).
+@pytest.mark.slow
 def test_ray_executor_in_local_mode(trained, test_split, tmp_path):
     pytest.importorskip("ray")
     serial = run_sweep("corr2distrib", _params(trained, tmp_path / "cache"), test_split, tmp_path / "serial",

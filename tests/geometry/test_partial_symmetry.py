@@ -249,3 +249,38 @@ def test_model_without_faces_is_one_clear_error(tiny_dataset, tmp_path, capsys):
                  "--out", str(tmp_path / "out"), "--quiet"]) == 2
     error = capsys.readouterr().err.strip()
     assert error.count("\n") == 0 and "obj_000002.ply" in error and "triangle faces" in error
+
+
+def test_rerun_recomputes_files_of_other_parameters_and_unreadable_files(synth_root, tmp_path, capsys):
+    """A rerun keeps a file only if it was made with the same search parameters (a rerun with
+    --sample-points 3000 kept the 2000 one before, "1 existing skipped"); an unreadable (truncated)
+    file is computed again with a warning (the run stopped with "invalid JSON" before)."""
+    from bopdist_eval.cli import main
+
+    out = tmp_path / "candidates"
+    args = ["symmetries", "--bop-path", str(synth_root), "--dataset", "synth", "--objects", "1",
+            "--out", str(out), "--quiet"]
+    assert main(args + ["--sample-points", "2000"]) == 0
+    capsys.readouterr()
+    path = out / "obj_000001.json"
+    assert read_candidates(path).params["sample_points"] == 2000
+    assert main(args + ["--sample-points", "2000"]) == 0  # same parameters: kept, no warning
+    captured = capsys.readouterr()
+    assert "1 existing skipped" in captured.out and "warning" not in captured.err
+    assert main(args + ["--sample-points", "3000"]) == 0
+    captured = capsys.readouterr()
+    warning = [line for line in captured.err.splitlines() if line.startswith("bopdist: warning:")]
+    assert len(warning) == 1 and "obj_000001.json: made with other search parameters: sample_points 2000 " \
+        "(now 3000); obj_id 1 is computed again" in warning[0]
+    assert "1 objects written" in captured.out and read_candidates(path).params["sample_points"] == 3000
+    path.write_text(path.read_text()[:200])  # a run killed while writing without the atomic rename
+    assert main(args + ["--sample-points", "3000"]) == 0
+    captured = capsys.readouterr()
+    assert "1 objects written" in captured.out and "computed again" in captured.err and str(path) in captured.err
+    assert read_candidates(path).params["sample_points"] == 3000
+    # Another object's unreadable file does not stop the report; it is named and left out.
+    (out / "obj_000009.json").write_text("{")
+    assert main(args + ["--sample-points", "3000"]) == 0
+    captured = capsys.readouterr()
+    assert "1 existing skipped" in captured.out and "obj_000009.json" in captured.err
+    assert "left out of symmetries_report.md" in captured.err

@@ -183,3 +183,87 @@ def test_a_run_saved_before_a_field_existed_resumes_with_its_default(trained, tr
     with pytest.raises(DataFileError, match="frame_smooth_weight differ"):
         train(train_split, run, preset_config("cpu", **{**TINY, "steps": 3, "frame_smooth_weight": 1.0}),
               progress=False, crops_dir=out / "crops")
+
+
+def _train_command(root, out, *extra):
+    return ["train", "corr2distrib", "--dataset", "synth", "--bop-path", str(root), "--quiet", "--out", str(out),
+            *[f"--param={key}={value}" for key, value in TINY.items()], *extra]
+
+
+def test_a_crops_folder_that_holds_no_crops_of_ours_is_refused(tiny_synth_root, tmp_path, capsys):
+    from bopdist_eval.cli import main
+
+    user = tmp_path / "userdir"
+    (user / "parts").mkdir(parents=True)
+    (user / "parts" / "mine.txt").write_text("precious\n")
+    (user / "rgb.npy").write_text("keep\n")
+    assert main(_train_command(tiny_synth_root, tmp_path / "run", "--crops", str(user))) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bopdist: error: --crops ") and "holds no prepared crops" in err and "\n" not in err
+    assert (user / "parts" / "mine.txt").read_text() == "precious\n" and (user / "rgb.npy").read_text() == "keep\n"
+    assert not (tmp_path / "run" / "last.pt").exists()
+    # The dataset folder itself (non-empty, no crops.json) is refused the same way, by the library too.
+    dataset_folder = tiny_synth_root / "synth"
+    before = sorted(p.name for p in dataset_folder.iterdir())
+    with pytest.raises(DataFileError, match="holds no prepared crops"):
+        prepare_crops(BopDataset(tiny_synth_root, "synth", "train_pbr"), dataset_folder, CropParams(size=32),
+                      progress=False)
+    assert sorted(p.name for p in dataset_folder.iterdir()) == before
+
+
+def test_install_over_a_file_that_is_not_a_checkpoint_is_refused_before_training(tiny_synth_root, tmp_path, capsys):
+    from bopdist_eval.cli import main
+
+    target = tmp_path / "notes.pt"
+    target.write_text("my notes\n")
+    assert main(_train_command(tiny_synth_root, tmp_path / "run", "--install", str(target))) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"bopdist: error: --install {target}: ") and "did not write" in err and "\n" not in err
+    assert target.read_text() == "my notes\n"
+    assert not (tmp_path / "run" / "last.pt").exists() and not (tmp_path / "run" / "crops").exists()
+
+
+def _killed_before_crops_json(dataset, folder, params, monkeypatch):
+    """prepare_crops killed after the scenes were cut and joined, before crops.json (parts/ is left)."""
+    import methods.corr2distrib.data as data
+
+    real = data.atomic_write_json
+
+    def write(path, content, *args, **kwargs):
+        if path.name == "crops.json":
+            raise KeyboardInterrupt
+        return real(path, content, *args, **kwargs)
+
+    monkeypatch.setattr(data, "atomic_write_json", write)
+    with pytest.raises(KeyboardInterrupt):
+        prepare_crops(dataset, folder, params, progress=False)
+    monkeypatch.setattr(data, "atomic_write_json", real)
+    assert list((folder / "parts").glob("*.npz")) and not (folder / "crops.json").exists()
+
+
+@pytest.mark.parametrize("other", [dict(size=48), dict(size=32, seed=5)], ids=["crop_size", "seed"])
+def test_crop_parts_of_other_parameters_are_cut_again_with_a_warning(train_split, tmp_path, monkeypatch, other):
+    from bopdist_eval.io import DataFileWarning
+
+    folder = tmp_path / "crops"
+    _killed_before_crops_json(train_split, folder, CropParams(size=32), monkeypatch)
+    (folder / "parts" / "mine.txt").write_text("precious\n")
+    with pytest.warns(DataFileWarning, match="params.json: the .* prepared scene.*other parameters"):
+        crops = prepare_crops(train_split, folder, CropParams(**other), progress=False)
+    fresh = prepare_crops(train_split, tmp_path / "fresh", CropParams(**other), progress=False)
+    assert crops.meta["params"] == fresh.meta["params"]
+    np.testing.assert_array_equal(crops.rgb, fresh.rgb)
+    np.testing.assert_array_equal(crops.records, fresh.records)
+    # Only our parts were removed: the user's file (and so parts/) stays.
+    assert sorted(p.name for p in (folder / "parts").iterdir()) == ["mine.txt"]
+    assert not (tmp_path / "fresh" / "parts").exists()
+
+
+def test_a_killed_crop_preparation_resumes_to_the_same_crops(train_split, tmp_path, monkeypatch):
+    folder = tmp_path / "crops"
+    _killed_before_crops_json(train_split, folder, CropParams(size=32), monkeypatch)
+    (folder / "rgb.npy").write_bytes(b"half a file")  # a kill mid-join leaves no trusted .npy file
+    crops = prepare_crops(train_split, folder, CropParams(size=32), progress=False)
+    fresh = prepare_crops(train_split, tmp_path / "fresh", CropParams(size=32), progress=False)
+    np.testing.assert_array_equal(crops.rgb, fresh.rgb)
+    assert not [p for p in folder.iterdir() if p.name.startswith(".")]

@@ -237,3 +237,25 @@ def test_gt_info_does_not_need_the_scene_gt_info_it_rewrites(mini_dataset, capsy
     assert [len(written[im]) for im in ("0", "1")] == [3, 3]
     assert all(0.0 <= entry["visib_fract"] <= 1.0 for entries in written.values() for entry in entries)
     assert written["0"][1]["visib_fract"] == 1.0 and written["0"][0]["visib_fract"] < 0.95  # as rendered
+
+
+def test_gt_info_out_into_another_splits_scenes_needs_overwrite(mini_dataset, tmp_path):
+    """--out another split's folder replaced its scene_gt_info.json and added masks beside its
+    files (exit 0 before); --out inside a scene folder nested a scene there. A folder above --out
+    that merely holds a folder named depth is no scene."""
+    import shutil
+
+    train = mini_dataset.path / "train"
+    shutil.copytree(mini_dataset.scene_path(1), train / "000001")
+    with pytest.raises(DataFileError, match=r"train/000001: a dataset's scene folder \(it holds scene_gt\.json\)"):
+        write_gt_info(mini_dataset, train, progress=False)
+    assert sorted(p.name for p in (train / "000001").iterdir()) == ["depth", "rgb", "scene_camera.json",
+                                                                    "scene_gt.json"]
+    assert write_gt_info(mini_dataset, train, overwrite=True, progress=False).scenes_written == [1]
+    assert (train / "000001" / "mask_visib" / "000001_000002.png").exists()
+    with pytest.raises(DataFileError, match=r"inside the dataset scene folder .*test/000001 \(it holds scene_gt"):
+        write_gt_info(mini_dataset, mini_dataset.scene_path(1), progress=False)
+    assert not (mini_dataset.scene_path(1) / "000001").exists()
+    home = tmp_path / "home"
+    (home / "depth").mkdir(parents=True)
+    assert write_gt_info(mini_dataset, home / "gtinfo", progress=False).scenes_written == [1]

@@ -440,6 +440,23 @@ def _score_out_csv_name(tmp: Path) -> list[str]:
     return _score(SUB, "--out", "res.csv")
 
 
+# -- gt-info --out into a dataset's own folders (helper H) ----------------------------------------
+
+def _gt_info_out_other_split(tmp: Path) -> list[str]:
+    """A train split whose scene 000001 is a dataset scene (scene_gt.json, scene_gt_info.json):
+    gt-info of the test split with --out that split folder replaced its files before."""
+    dataset = make_dataset(tmp / "bop")
+    shutil.copytree(dataset / "test" / "000001", dataset / "train" / "000001")
+    return ["gt-info", "--dataset", "lmo", "--bop-path", "bop", "--split", "test", "--out", "bop/lmo/train",
+            "--scenes", "1", "--images", "0", "--quiet"]
+
+
+def _gt_info_out_inside_scene(tmp: Path) -> list[str]:
+    make_dataset(tmp / "bop")
+    return ["gt-info", "--dataset", "lmo", "--bop-path", "bop", "--split", "test", "--out", "bop/lmo/test/000001",
+            "--scenes", "1", "--images", "0", "--quiet"]
+
+
 CASES = [
     Case("score/valid-gt-submission", AREA, "the GT as a submission scores AR 1 (the kit's dataset is valid)",
          _score_valid, "ok", check=_check_perfect),
@@ -547,8 +564,149 @@ CASES = [
          _score_out_upper_case_json, "ok", check=_check_upper_case_json),
     Case("score/out-csv-file-name", OUT_AREA, "--out res.csv (a file name) became a folder res.csv/",
          _score_out_csv_name, "error", pattern=r"--out res\.csv: .*give OUT\.json for one file, or a folder"),
+    Case("gt-info/out-into-another-split", AREA, "gt-info --out another split's folder, whose scene 000001 "
+         "holds scene_gt.json and scene_gt_info.json (replaced, masks added beside, exit 0 before)",
+         _gt_info_out_other_split, "error",
+         pattern=r"train/000001: a dataset's scene folder \(it holds scene_gt\.json\), not this split's; "
+                 r"pass --overwrite"),
+    Case("gt-info/out-inside-a-scene-folder", AREA, "gt-info --out test/000001 (a scene folder of the dataset "
+         "read): a scene 000001 nested inside it before", _gt_info_out_inside_scene, "error",
+         pattern=r"bop/lmo/test/000001: inside the dataset scene folder \S*test/000001 \(it holds "
+                 r"scene_gt\.json\)"),
 ]
 
 if os.geteuid() != 0:  # root writes into a folder that chmod made read-only: there it is tests/test_cli.py's skip
     CASES.append(Case("score/out-into-read-only-folder", OUT_AREA, "--out into a folder without write permission",
                       _score_out_read_only, "error", pattern=r"locked is read-only"))
+
+
+# -- eval run folders, folder scans, the manifest's name (helper I) -----------------------------
+
+#: What an eval run's config.json holds (harness.is_run_config: its keys), and its two score JSONs.
+_EVAL_CONFIG = {"method": "gt-single", "method_config": {}, "dataset": "lmo", "split": "test", "bop_path": "bop",
+                "model_type": "eval", "harness": {"box": "bbox_visib"}}
+_EVAL_SINGLE = {"mspd": {"AR": 0.25}, "mssd": {"AR": 0.5}, "seconds": 1.0}
+_EVAL_DISTRIB = {"mpd": {"P": 0.25, "R": 0.5}, "msd": {"P": 0.25, "R": 0.5}, "instances": 5, "seconds": 1.0}
+
+
+def _eval_run_folder(tmp: Path, folder: str = "run") -> Path:
+    run = tmp / folder
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps(_EVAL_CONFIG))
+    (run / "single.json").write_text(json.dumps(_EVAL_SINGLE))
+    (run / "distrib.json").write_text(json.dumps(_EVAL_DISTRIB))
+    write_submission(run / "predictions.csv", distribution=True)
+    return run
+
+
+def _score_out_over_eval_single(tmp: Path) -> list[str]:
+    _dataset_and_submission(tmp)
+    _eval_run_folder(tmp)
+    return _score(SUB, "--out", "run/single.json")
+
+
+def _score_distrib_out_over_eval_distrib(tmp: Path) -> list[str]:
+    _dataset_and_submission(tmp, distribution=True)
+    _eval_run_folder(tmp)
+    return ["score-distrib", SUB, "--bop-path", "bop", "--quiet", "--out", "run/distrib.json"]
+
+
+def _score_eval_run_folder(tmp: Path) -> list[str]:
+    make_dataset(tmp / "bop")
+    _eval_run_folder(tmp)
+    return _score("run", "--dataset", "lmo", "--split", "test")
+
+
+def _score_upper_case_csv_folder(tmp: Path) -> list[str]:
+    _dataset_and_submission(tmp, name="subs/gt_lmo-test.CSV")
+    return _score("subs", "--out", "out")
+
+
+def _check_upper_case_csv(tmp: Path, outcome) -> None:
+    assert _read(tmp, "out/gt_lmo-test.json")["mssd"]["AR"] == 1.0
+
+
+def _score_results_named_like_the_manifest(tmp: Path) -> list[str]:
+    _dataset_and_submission(tmp, name="subs/.bopdist-outputs.csv")
+    write_submission(tmp / "subs" / "other_lmo-test.csv")
+    return _score("subs/.bopdist-outputs.csv", "subs/other_lmo-test.csv", "--dataset", "lmo", "--split", "test",
+                  "--out", "out")
+
+
+CASES += [
+    Case("score/out-over-eval-single-json", AREA, "score --out RUN/single.json of an eval run folder (its "
+         "{mspd, mssd} passed for a score JSON: replaced, tables read the wrong numbers, before)",
+         _score_out_over_eval_single, "error",
+         pattern=r"--out run/single\.json: would replace run/single\.json, an output of the bopdist eval run of "
+                 r"run/config\.json"),
+    Case("score-distrib/out-over-eval-distrib-json", AREA, "score-distrib --out RUN/distrib.json of an eval run "
+         "folder (replaced before)", _score_distrib_out_over_eval_distrib, "error",
+         pattern=r"--out run/distrib\.json: would replace run/distrib\.json, an output of the bopdist eval run"),
+    Case("score/folder-of-an-eval-run", MIXED_AREA, "score RUN (an eval run folder): its predictions.csv was "
+         "scored as a method \"predictions\" before", _score_eval_run_folder, "error",
+         pattern=r"run: folder holds no \.csv results file \(skipped predictions\.csv: files of a bopdist eval run"),
+    Case("score/folder-upper-case-csv", MIXED_AREA, "score DIR where DIR holds X.CSV (skipped without a note "
+         "before: the glob was case-sensitive)", _score_upper_case_csv_folder, "ok", check=_check_upper_case_csv),
+    Case("score/results-named-like-the-manifest", AREA, "a results file .bopdist-outputs.csv planned the output "
+         ".bopdist-outputs.json, the manifest (written over by the run) before",
+         _score_results_named_like_the_manifest, "error",
+         pattern=r"subs/\.bopdist-outputs\.csv: its name gives the output out/\.bopdist-outputs\.json"),
+]
+
+
+def _tables_argv() -> list[str]:
+    return ["tables", "scores/gt_lmo-test.json", "--out", "res", "--bootstrap", "0", "--quiet"]
+
+
+def _tables_over_users_file(name: str, text: str) -> callable:
+    def build(tmp: Path) -> list[str]:
+        _dataset_and_submission(tmp)
+        _run_first(tmp, _score(SUB, "--out", "scores/gt_lmo-test.json"))
+        (tmp / "res" / name).parent.mkdir(parents=True)
+        (tmp / "res" / name).write_text(text)
+        return _tables_argv()
+    return build
+
+
+def _tables_rerun(drop_manifests: bool) -> callable:
+    def build(tmp: Path) -> list[str]:
+        _dataset_and_submission(tmp)
+        _run_first(tmp, _score(SUB, "--out", "scores/gt_lmo-test.json"))
+        _run_first(tmp, _tables_argv())
+        if drop_manifests:  # a run from before the manifest
+            for folder in ("tables", "figures"):
+                (tmp / "res" / folder / ".bopdist-outputs.json").unlink()
+        (tmp / "res" / "tables" / "notes.txt").write_text("mine\n")
+        return _tables_argv()
+    return build
+
+
+_TABLES_OUT = tuple(f"res/tables/{name}.{suffix}" for name in ("distribution", "best_pose", "ablation", "per_object",
+                                                                 "per_visibility") for suffix in ("csv", "md", "tex")) \
+    + ("res/tables/tables.tex", "res/figures/pr_curves.png", "res/tables/.bopdist-outputs.json",
+       "res/figures/.bopdist-outputs.json")
+
+
+def _check_tables_rerun(tmp: Path, outcome) -> None:
+    assert (tmp / "res" / "tables" / "notes.txt").read_text() == "mine\n"
+    for folder, name in (("tables", "distribution.csv"), ("figures", "pr_curves.png")):
+        manifest = _read(tmp, f"res/{folder}/.bopdist-outputs.json")
+        assert manifest["written_by"] == "bopdist tables" and manifest["complete"] is True
+        assert name in manifest["files"] and "notes.txt" not in manifest["files"]
+    assert not list((tmp / "res").glob(".bopdist-tables-staging.*"))
+
+
+CASES += [
+    Case("tables/out-over-users-table", AREA, "tables --out res where res/tables/distribution.csv is someone's "
+         "file (replaced before)", _tables_over_users_file("tables/distribution.csv", "my,notes\n1,2\n"), "error",
+         pattern=r"res/tables/distribution\.csv: an existing file that bopdist tables did not write"),
+    Case("tables/out-over-users-figure", AREA, "tables --out res where res/figures/pr_curves.png is someone's "
+         "file, not a PNG (replaced before)", _tables_over_users_file("figures/pr_curves.png", "my sketch\n"),
+         "error", pattern=r"res/figures/pr_curves\.png: an existing file that bopdist tables did not write"),
+    Case("tables/rerun-over-own-outputs", AREA, "tables into the folder of an earlier tables run (its manifests "
+         "list the files): replaced, a user's file beside kept", _tables_rerun(False), "ok",
+         check=_check_tables_rerun, rewrites=_TABLES_OUT),
+    Case("tables/rerun-over-pre-manifest-outputs", AREA, "tables into the folder of a tables run from before the "
+         "manifest: its files are recognised by name and content, and replaced", _tables_rerun(True), "ok",
+         check=_check_tables_rerun, rewrites=_TABLES_OUT),
+]

@@ -154,3 +154,37 @@ def _synth_over_a_broken_config(tmp: Path) -> list[str]:
 CASES.append(Case("synth/config-not-an-object", AREA,
                   "synth into a folder whose synth_dataset.json (what a rerun must match) is a JSON list "
                   "(AttributeError today)", _synth_over_a_broken_config, "error", pattern=r"synth_dataset\.json"))
+
+
+def _scale_first_rotation(record):
+    record["rows"][0]["R"] = [2.0 * v for v in record["rows"][0]["R"]]
+
+
+CASES += [
+    _case("non-rotation-in-row", "a cache row whose R is twice a rotation (scored silently, P_MPD 0.997, before)",
+          _json_edit(_scale_first_rotation)),
+    _case("negative-weight-in-row", "a cache row whose weight is negative (ValueError writing predictions.csv "
+          "before)", _json_edit(_set_row("weight", -1.0))),
+]
+
+
+# -- symmetries reruns (helper H) ----------------------------------------------------------------
+
+def _symmetries_truncated_candidates(tmp: Path) -> list[str]:
+    """A candidates file cut off mid-write (not the atomic writer's: a copy, a full disk): the rerun
+    stopped with "invalid JSON" before; now it is computed again with a warning."""
+    make_dataset(tmp / "bop")
+    (tmp / "cands").mkdir()
+    (tmp / "cands" / "obj_000002.json").write_text('{\n  "obj_id": 2,\n  "version": "bopdist-cand')
+    return ["symmetries", "--dataset", DATASET, "--bop-path", "bop", "--objects", "2", "--out", "cands", "--quiet"]
+
+
+def _check_candidates_recomputed(tmp: Path, outcome) -> None:
+    content = json.loads((tmp / "cands" / "obj_000002.json").read_text())
+    assert content["obj_id"] == 2 and content["candidates"] and "1 objects written" in outcome.stdout
+
+
+CASES.append(Case("symmetries/truncated-candidates-file", AREA, "a rerun over a truncated obj_000002.json "
+                  "(\"invalid JSON\" error before): recomputed with a warning", _symmetries_truncated_candidates,
+                  "warning", pattern=r"cands/obj_000002\.json(:\d+)?: invalid JSON .*not a usable output of an earlier run; obj_id 2 is "
+                  r"computed again", check=_check_candidates_recomputed, rewrites=("cands/obj_000002.json",)))
