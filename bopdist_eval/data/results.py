@@ -316,7 +316,8 @@ class _RowProblem(Exception):
     """Raised inside row parsing; the message becomes a LoadIssue."""
 
 
-def _plural(count: int, noun: str) -> str:
+def plural(count: int, noun: str) -> str:
+    """'1 row', '3 rows': a count with its noun, for messages."""
     return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
 
 
@@ -367,7 +368,7 @@ def _parse_vector(text: str, column: str, size: int) -> list[float]:
     """``size`` space-separated floats of the R or t field."""
     tokens = text.split()
     if len(tokens) != size:
-        raise _RowProblem(f"{column} has {_plural(len(tokens), 'value')}, expected {size}")
+        raise _RowProblem(f"{column} has {plural(len(tokens), 'value')}, expected {size}")
     try:
         values = list(map(float, tokens))
     except ValueError:

@@ -111,11 +111,6 @@ def scan_results_paths(paths) -> tuple[list[Path], list[str]]:
     return out, notes
 
 
-def expand_results_paths(paths) -> list[Path]:
-    """The results files of :func:`scan_results_paths` (without its notes)."""
-    return scan_results_paths(paths)[0]
-
-
 def score_files(paths, dataset: BopDataset, protocol: str = "bop19", strict: bool = True,
                 progress: bool = True, bop19_params: Bop19Params = Bop19Params(),
                 distribution_params: DistributionParams = DistributionParams(), gt_source=None):

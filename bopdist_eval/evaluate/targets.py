@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bopdist_eval.data.datasets import BopDataset, GTInstance, Target
-from bopdist_eval.data.results import PoseResults, ResultsFileError, _plural
+from bopdist_eval.data.results import PoseResults, ResultsFileError, plural
 from bopdist_eval.io import DataFileError
 from bopdist_eval.metrics.matching import select_valid_gts
 
@@ -86,7 +86,7 @@ def target_rows_problem(results: PoseResults, targets: list[Target], dataset_lab
         return None
     counts = np.bincount(inverse.ravel(), minlength=len(keys))
     on_images = sum(int(c) for key, c in zip(triples, counts) if key[:2] in target_images)
-    rows = _plural(n, "row")
+    rows = plural(n, "row")
     if on_images == 0:
         row_scenes = {key[0] for key in triples}
         target_scenes = {t.scene_id for t in targets}
@@ -152,7 +152,7 @@ def inst_id_problems(results: PoseResults, images: list[TargetImage], limit: int
             inst_id, obj_id = int(results.inst_id[row]), int(results.obj_id[row])
             if inst_id >= len(gts):
                 problem = (f"inst_id {inst_id} is not a GT instance of scene {key[0]} image {key[1]} "
-                           f"({_plural(len(gts), 'instance')})")
+                           f"({plural(len(gts), 'instance')})")
             elif gts[inst_id].obj_id != obj_id:
                 problem = (f"inst_id {inst_id} of scene {key[0]} image {key[1]} is a GT of object "
                            f"{gts[inst_id].obj_id}, not of object {obj_id}")
@@ -163,7 +163,7 @@ def inst_id_problems(results: PoseResults, images: list[TargetImage], limit: int
     for problem, lines in problems.items():
         shown = ",".join(map(str, lines[:10])) + (f",... ({len(lines)} rows)" if len(lines) > 10 else "")
         out.append(f"{name}:{shown}: {problem} (ignored)" if results.path else
-                   f"{name}: {_plural(len(lines), 'row')}: {problem} (ignored)")
+                   f"{name}: {plural(len(lines), 'row')}: {problem} (ignored)")
     if len(out) > limit:
         out = out[:limit] + [f"{name}: {len(out) - limit} more inst_id problems like these"]
     return out

@@ -159,26 +159,32 @@ def test_clusters_cover_every_point():
     assert len(np.unique(np.concatenate([geometry.points, vertices]), axis=0)) == len(geometry.points)
 
 
+def _copies_about_z(pose: PoseSet, count: int) -> PoseSet:
+    """``count`` copies of one pose turned about the model's z axis (a discretised continuous symmetry)."""
+    angles = np.linspace(0, 2 * np.pi, count, endpoint=False)
+    sym = rotation_vector_to_matrix(np.stack([np.zeros(count), np.zeros(count), angles], axis=1))
+    return PoseSet(pose.R @ sym, np.repeat(pose.t, count, axis=0))
+
+
+def _bop_thresholds(metric: str, geometry: ModelGeometry):
+    """The BOP'19 thresholds of ``metric`` and the normalisation of raw distances (720 px wide images)."""
+    if metric == "msd":
+        return np.arange(0.05, 0.51, 0.05), (lambda raw: raw / geometry.diameter)
+    return np.arange(5, 51, 5) * (640 / 720), (lambda raw: raw)
+
+
 @pytest.mark.parametrize("metric", ["msd", "mpd"])
 def test_nearest_bins_equal_the_bins_of_the_exact_minima(metric):
     rng = np.random.default_rng(10)
     geometry = ModelGeometry.from_points(rng.normal(size=(2000, 3)) * [40.0, 25.0, 15.0], diameter=160.0)
-    gt = random_poses(rng, 1, spread=2.0)
     # GT set: copies about z (like a continuous symmetry); predictions: noisy copies + outliers.
-    angles = np.linspace(0, 2 * np.pi, 60, endpoint=False)
-    sym = rotation_vector_to_matrix(np.stack([np.zeros(60), np.zeros(60), angles], axis=1))
-    gt_set = PoseSet(gt.R @ sym, np.repeat(gt.t, 60, axis=0))
+    gt_set = _copies_about_z(random_poses(rng, 1, spread=2.0), 60)
     pick = rng.integers(60, size=40)
     pred_R = rotation_vector_to_matrix(rng.normal(size=(40, 3)) * 0.06) @ gt_set.R[pick]
     pred_t = gt_set.t[pick] + rng.normal(size=(40, 3)) * [4.0, 4.0, 12.0]
     pred_R[:8] = random_rotations(8, rng)
     predictions = PoseSet(pred_R, pred_t)
-    if metric == "msd":
-        thresholds = np.arange(0.05, 0.51, 0.05)
-        normalise = lambda raw: raw / geometry.diameter  # noqa: E731
-    else:
-        thresholds = np.arange(5, 51, 5) * (640 / 720)
-        normalise = lambda raw: raw  # noqa: E731
+    thresholds, normalise = _bop_thresholds(metric, geometry)
     distance = PoseDistance(metric, geometry, K)
     rows, cols = NearestBins(distance, thresholds, normalise)(predictions, gt_set)
     full = PoseDistance(metric, geometry, K).matrix(predictions, gt_set)
@@ -234,18 +240,12 @@ def test_absurd_translations_keep_pruning_exact(cloud, metric):
 def test_absurd_predictions_do_not_change_the_nearest_bins_of_the_others(metric):
     rng = np.random.default_rng(12)
     geometry = ModelGeometry.from_points(rng.normal(size=(1500, 3)) * [40.0, 25.0, 15.0], diameter=160.0)
-    gt = random_poses(rng, 1, spread=2.0)
-    angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-    sym = rotation_vector_to_matrix(np.stack([np.zeros(24), np.zeros(24), angles], axis=1))
-    gt_set = PoseSet(gt.R @ sym, np.repeat(gt.t, 24, axis=0))
+    gt_set = _copies_about_z(random_poses(rng, 1, spread=2.0), 24)
     pick = rng.integers(24, size=30)
     sane = PoseSet(rotation_vector_to_matrix(rng.normal(size=(30, 3)) * 0.05) @ gt_set.R[pick],
                    gt_set.t[pick] + rng.normal(size=(30, 3)) * [4.0, 4.0, 12.0])
     predictions = _with_absurd_rows(rng, sane, 8)
-    if metric == "msd":
-        thresholds, normalise = np.arange(0.05, 0.51, 0.05), (lambda raw: raw / geometry.diameter)
-    else:
-        thresholds, normalise = np.arange(5, 51, 5) * (640 / 720), (lambda raw: raw)
+    thresholds, normalise = _bop_thresholds(metric, geometry)
     with np.errstate(over="raise", invalid="raise", divide="raise"):
         rows, cols = NearestBins(PoseDistance(metric, geometry, K), thresholds, normalise)(predictions, gt_set)
         full = PoseDistance(metric, geometry, K).matrix(predictions, gt_set)
