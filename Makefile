@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train eval-tless sensitivity clean
+.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-cpu64 eval-tless sensitivity clean
 
 install: system-packages $(VENV)/.installed
 
@@ -93,31 +93,42 @@ eval: data-test
 ablation: data-test
 	$(VENV)/bin/bopdist sweep --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --grid paper \
 		--out results/ablation
-	$(VENV)/bin/bopdist tables results/ablation/k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9 \
-		--label results/ablation/k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9=corr2distrib \
+	$(VENV)/bin/bopdist tables results/ablation/k=2_tau_corr=0.65_tau_dens=10_tau_score=0.9 \
+		--label results/ablation/k=2_tau_corr=0.65_tau_dens=10_tau_score=0.9=corr2distrib \
 		--sweep results/ablation --reported --out results
 
-# Reproduce the bundled Corr2Distrib weights: the `cpu` preset on the synthetic training split
-# (5,000 steps, about an hour and a quarter on one core), then 9,000 more steps started from it with a
-# schedule of their own (lr 3e-3, another seed, 2 threads: about an hour and a half), then 4,000 steps
-# with the smoothness term on the keys' local frames (frame_smooth_weight; lr 2e-3, seed 2, one
-# thread: about 70 min). Resumable: rerun to continue; a finished stage is skipped.
+# Reproduce the bundled Corr2Distrib weights: the `cpu-v1` preset (96 px, one shared head) on the synthetic
+# training split (5,000 steps, about an hour and a quarter on one core), then 9,000 more steps started from it
+# with a schedule of their own (lr 3e-3, another seed, 2 threads: about an hour and a half), then 4,000 steps
+# with the smoothness term on the keys' local frames (frame_smooth_weight; lr 2e-3, seed 2, one thread: about
+# 70 min). Resumable: rerun to continue; a finished stage is skipped.
 TRAIN_RUN := results/train/corr2distrib_synth_cpu
 train: data
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu --out $(TRAIN_RUN)
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 --out $(TRAIN_RUN)
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
 		--param init=$(TRAIN_RUN)/model.pt --param steps=9000 --param lr=3e-3 --param seed=1 --param threads=2 \
 		--out $(TRAIN_RUN)_cont
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
 		--param init=$(TRAIN_RUN)_cont/model.pt --param steps=4000 --param lr=2e-3 --param seed=2 --param threads=1 \
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 \
 		--out $(TRAIN_RUN)_smooth --install methods/corr2distrib/weights/synth-cpu.pt
 
-# Real images: the `cpu` preset trained on synthetic renders of the T-LESS CAD models of scene 1
+# The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %; 30,000 steps, about
+# three hours on one core), the run that is to replace the bundled weights. It resumes from its last.pt; a
+# fresh clone starts from the committed checkpoint of the run so far (TRAIN64_RESUME, copied in only when the
+# run folder has no last.pt), so the run continues where the last sitting stopped.
+TRAIN64_RUN := results/train/corr2distrib_synth_cpu64
+TRAIN64_RESUME := methods/corr2distrib/weights/synth-cpu64-resume.pt
+train-cpu64: data
+	@if [ ! -e $(TRAIN64_RUN)/last.pt ] && [ -e $(TRAIN64_RESUME) ]; then \
+		mkdir -p $(TRAIN64_RUN) && cp $(TRAIN64_RESUME) $(TRAIN64_RUN)/last.pt && echo "resuming from $(TRAIN64_RESUME)"; fi
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu --out $(TRAIN64_RUN)
+
+# Real images: the `cpu` preset (64 px, per-object outputs, 30,000 steps) trained on synthetic renders of the T-LESS CAD models of scene 1
 # (objects 2, 25, 29, 30), evaluated with GT crops on the 50 real test images of ../shared under
 # BOP-Distrib GT (candidate symmetries from the CAD models). Every step resumes or skips finished work.
 TLESS_OBJECTS := 2 25 29 30
-TLESS_RUN := results/train/corr2distrib_tless-s1_cpu
+TLESS_RUN := results/train/corr2distrib_tless-s1_cpu64
 eval-tless: install
 	$(VENV)/bin/bopdist synth --models $(BOP_PATH)/tless/models_cad --objects $(TLESS_OBJECTS) --name tless-s1 \
 		--splits train_pbr --out $(DATA_ROOT)

@@ -109,7 +109,8 @@ def main() -> int:
     with torch.no_grad():
         for b in range(args.batches):
             batch = make_batch(crops, surfaces, config, 10**9 + b)
-            mask_logits, descriptors, frame_channels = query(batch.images)
+            index = [keys.index(o) for o in batch.obj_ids] if query.objects > 1 else None
+            mask_logits, descriptors, frame_channels = query(batch.images, index)
             for i, obj_id in enumerate(batch.obj_ids):
                 predicted_mask = (mask_logits[i, 0] > 0).numpy()
                 true_mask = batch.visible[i].numpy() > 0.5

@@ -401,7 +401,7 @@ def test_methods_lists_each_method_with_its_parameters_grid_and_training(capsys)
         api.unregister(_NeedsOne.name)
     assert main(["methods", "bop-csv", "corr2distrib"]) == 0
     out = capsys.readouterr().out
-    assert "  sweep grid: top=1,5,10,all" in out and "  training: presets cpu, paper" in out
+    assert "  sweep grid: top=1,5,10,all" in out and "  training: presets cpu, cpu-v1, paper" in out
     assert "\ncorr2distrib: " in out and "tau_corr=0.65" in out
     assert main(["methods", "no-such"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -22,7 +22,7 @@ def add_parser(commands) -> None:
         "sweep", help="run a method over a parameter grid (one `bopdist eval` per configuration)",
         description="Grids over the parameters a method declares (`bopdist methods NAME` shows its sweep grid): "
                     "'paper' (one parameter at a time around the defaults; for corr2distrib the paper's ablation "
-                    "over k, tau_corr, tau_dens, tau_score, 14 configurations), 'full' (their product, 320 for "
+                    "over k, tau_corr, tau_dens, tau_score, 15 configurations), 'full' (their product, 400 for "
                     "corr2distrib), or explicit values KEY=V1,V2,... (several keys: their product). Each "
                     "configuration is kept in OUT/<name>/; OUT/sweep.csv and sweep.json collect the metrics. "
                     "Resumable; the first configuration (the defaults) runs first and fills the method's cache. "

@@ -9,11 +9,11 @@ Grids (:func:`parse_grid`) come from the method: its class declares ``sweep_grid
 values; :func:`bopdist_eval.api.sweep_grid`) and its parameters' defaults
 (:func:`bopdist_eval.api.method_parameters`; for Corr2Distrib those of ``InferenceParams``).
 ``paper`` varies one parameter at a time around the defaults (Corr2Distrib, the paper's Table III:
-k ∈ {3, 4, 5, 6}, τ_corr ∈ {0.60, ..., 0.80}, τ_dens ∈ {5, 10, 15, 20}, τ_score ∈ {0.80, ..., 0.95}:
-14 configurations), ``full`` is the product of the declared values (320), and ``KEY=V1,V2,...``
+k ∈ {3, 4, 5, 6} and the default 2, τ_corr ∈ {0.60, ..., 0.80}, τ_dens ∈ {5, 10, 15, 20}, τ_score ∈
+{0.80, ..., 0.95}: 15 configurations), ``full`` is the product of the declared values (400), and ``KEY=V1,V2,...``
 (repeatable: the product over the keys) gives the values explicitly, e.g. ``bop-csv``'s
 ``top=1,5,10,all`` (each value read as JSON, else kept as text). A configuration's folder is named
-after its values (``k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9``, ``top=all``).
+after its values (``k=2_tau_corr=0.65_tau_dens=10_tau_score=0.9``, ``top=all``).
 
 The first configuration (the defaults, or the first explicit values) runs alone first, so the
 method's per-crop cache (for Corr2Distrib: stage 1, the network, and stage 2, the correspondences at
@@ -92,7 +92,7 @@ def grid_configurations(grid: str, values: dict, defaults: dict) -> list[dict]:
 
 
 def configuration_name(config: dict) -> str:
-    """A folder name: ``k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9``, ``top=all``, ``strict=true``
+    """A folder name: ``k=2_tau_corr=0.65_tau_dens=10_tau_score=0.9``, ``top=all``, ``strict=true``
     (booleans and None spelt as on the command line, in JSON)."""
     def text(value) -> str:
         if isinstance(value, bool) or value is None:

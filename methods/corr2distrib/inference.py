@@ -43,6 +43,12 @@ _PNP_FLAGS = {
 # --------------------------------------------------------------------------------------------
 
 
+#: The number of rotation hypotheses of a crop in the paper's setting, the anchor of a relative τ_dens
+#: (InferenceParams.dens_reference): median 3,632 mask pixels at 96 px and 5.6 matches per pixel at
+#: 3,000 points (τ_corr 0.65; the bundled weights on the synthetic test split), scaled to the paper's
+#: 224 px crops ((224 / 96)^2) and 50,000 points (x 16.7). An estimate: docs/corr2distrib.md.
+PAPER_HYPOTHESES = 1_860_000
+
 #: PnP poses farther than this (mm) are dropped as degenerate.
 MAX_TRANSLATION_MM = 1e5
 
@@ -51,7 +57,8 @@ MAX_TRANSLATION_MM = 1e5
 class Stage1Output:
     """Network outputs on one crop, all in the crop's (virtual) camera frame.
 
-    mask: (H, W) float32 visible-mask probability; descriptors: (H, W, E) float32 query
+    mask: (H, W) float32 visible-mask probability; amodal: (H, W) float32 amodal-mask probability
+    (the whole object, occluded parts included; None when not given); descriptors: (H, W, E) float32 query
     descriptors ψ_d; frames: (H, W, 3, 3) float32 local frames ψ_LF = R_{C<-L} (crop camera <-
     local frame, already converted from allocentric to the crop camera); K: (3, 3) crop camera
     intrinsics (pixel (u, v) = column, row; pixel centres at integer coordinates).
@@ -61,9 +68,15 @@ class Stage1Output:
     descriptors: np.ndarray
     frames: np.ndarray
     K: np.ndarray
+    amodal: np.ndarray | None = None
 
     def __post_init__(self):
         mask = np.asarray(self.mask, dtype=np.float32)
+        if self.amodal is not None:
+            amodal = np.asarray(self.amodal, dtype=np.float32)
+            if amodal.shape != mask.shape:
+                raise ValueError(f"stage-1 amodal mask has shape {amodal.shape}, expected {mask.shape} like the mask")
+            object.__setattr__(self, "amodal", amodal)
         if mask.ndim != 2:
             raise ValueError(f"stage-1 mask has shape {mask.shape}, expected (H, W)")
         height, width = mask.shape
@@ -120,10 +133,24 @@ class PointSet:
 class InferenceParams:
     """Parameters of stages 2-6. The paper's four swept symbols keep their names.
 
-    k (k): HEALPix SO(3) grid level, 72 * 8^k cells (k = 4: 294,912 cells, ~4.5 deg to a centre).
+    k (k): HEALPix SO(3) grid level, 72 * 8^k cells (k = 4: 294,912 cells, at most 5.0° from a
+        rotation to its cell centre; k = 2: 4,608 cells). Default 2, not the paper's 4: a cell must be
+        about as wide as the local frames' scatter for a mode to gather in it, and the bundled
+        network's frames scatter by ~23° per pixel; k = 2 was the best level on the validation
+        split (docs/corr2distrib.md). A network with frames good to a few degrees wants k = 4.
     tau_corr (τ_corr): keep X with p(X|x) >= tau_corr * max_Y p(Y|x).
     tau_dens (τ_dens): keep hypotheses whose cell holds MORE than tau_dens hypotheses.
     tau_score (τ_score): keep poses with γ >= tau_score * max γ.
+    dens_reference: what τ_dens counts against. None: τ_dens is an absolute number of hypotheses
+        per cell (the paper's literal reading). A number H_ref: the threshold is τ_dens · H / H_ref
+        for a crop with H hypotheses, so that τ_dens keeps its meaning across crop resolutions and
+        point counts (a mode's cell collects a share of the hypotheses, not a number): τ_dens = 10
+        means what 10 meant in a crop with H_ref hypotheses. :data:`PAPER_HYPOTHESES` is the anchor
+        (the paper's setting, estimated there). Default None: the relative reading changed nothing
+        at k <= 3 in our crops (max_groups selects first; docs/corr2distrib.md).
+    score_mask: the mask γ_mask reads: "visible" (the paper's ψ_M) or "amodal" (the amodal channel:
+        a correct pose whose points are hidden by another object is not penalised there; the
+        z-buffer only removes the object's own hidden points).
     mask_threshold: pixels with mask probability >= this are queried for correspondences.
     max_matches_per_pixel: at most this many of a pixel's τ_corr matches make hypotheses, drawn
         uniformly (:func:`limit_matches_per_row`). τ_corr alone keeps a whole ring of points on a
@@ -148,6 +175,12 @@ class InferenceParams:
     refine: Levenberg-Marquardt refinement of each pose on its inliers (cv2.solvePnPRefineLM).
         Off: OpenCV already refits each pose on its inliers (EPnP after AP3P), and LM doubled
         the PnP time without changing the top pose's error on the synthetic crops.
+    refine_matches / refine_points: refit each pose that τ_score keeps on every correspondence of the crop
+        that it explains (reprojection error under ransac_reprojection_error, at most refine_points
+        of them, evenly spaced; Levenberg-Marquardt from the group's pose), twice: the group (one
+        SO(3) cell) only proposes the pose, the crop's other matches of the same mode pin it down
+        (the paper spends most of its time in a refinement stage; this is a cheap stand-in); the
+        refit poses are scored again and τ_score applied again among them.
     zbuffer_splat_radius / zbuffer_tolerance_px: the scoring z-buffer. A projected point is
         visible if its depth is within the tolerance of the nearest point projecting onto its pixel
         or, with splat radius r, onto any pixel within r (Chebyshev) of it. The tolerance is in
@@ -160,11 +193,12 @@ class InferenceParams:
         tolerance keeps slanted front surfaces (depth changing by up to ~2 footprints per pixel at
         60 deg) from hiding themselves; surfaces behind by more than ~3 footprints (5 mm at
         t_z / f = 1.7 mm) are hidden.
-    score_descriptors_outside_mask: γ_desc at pixels outside the predicted mask. False (default):
-        log p there is taken as uniform, -log N, a zero term: the descriptors were only trained on
-        object pixels (InfoNCE over mask pixels), a pose reaching off the object is already
-        penalised by γ_mask, and the union of pixels a pose set hits is 2-3x the mask, each extra
-        pixel costing N exps (scoring 200 poses: ~3x slower with True).
+    score_descriptors_outside_mask: γ_desc at pixels outside the predicted mask. True (default,
+        the paper's γ_desc: the mean over all visible projected points): log p from the softmax over
+        the points there too. False: log p there is taken as uniform, -log N, a zero term (the
+        descriptors were only trained on object pixels, and each extra pixel costs N exps); measured
+        on the validation split, the paper's version is slightly better on P and R and costs ~40 ms
+        more per crop (docs/corr2distrib.md).
     chunk_pixels: mask pixels per matching chunk ((chunk_pixels, N) float32 exp buffer; 128 keeps
         it in cache, measured ~1.5x faster than 512 at N = 4000).
     chunk_elements: poses × points per scoring chunk (200k: ~25% faster than 1M at N = 4000,
@@ -173,10 +207,12 @@ class InferenceParams:
         independent of the others.
     """
 
-    k: int = 4
+    k: int = 2
     tau_corr: float = 0.65
     tau_dens: float = 10
     tau_score: float = 0.9
+    dens_reference: float | None = None
+    score_mask: str = "visible"
     mask_threshold: float = 0.5
     max_matches_per_pixel: int = 64
     max_groups: int = 128
@@ -188,9 +224,11 @@ class InferenceParams:
     ransac_confidence: float = 0.99
     min_inliers: int = 6
     refine: bool = False
+    refine_matches: bool = True
+    refine_points: int = 256
     zbuffer_splat_radius: int = 1
     zbuffer_tolerance_px: float = 3.0
-    score_descriptors_outside_mask: bool = False
+    score_descriptors_outside_mask: bool = True
     chunk_pixels: int = 128
     chunk_elements: int = 200_000
     seed: int = 0
@@ -202,6 +240,10 @@ class InferenceParams:
             raise ValueError(f"tau_corr must be in (0, 1], got {self.tau_corr}")
         if self.tau_dens < 0:
             raise ValueError(f"tau_dens must be >= 0, got {self.tau_dens}")
+        if self.dens_reference is not None and not self.dens_reference > 0:
+            raise ValueError(f"dens_reference must be > 0 hypotheses (or None), got {self.dens_reference}")
+        if self.score_mask not in ("visible", "amodal"):
+            raise ValueError(f"score_mask must be visible or amodal, got {self.score_mask!r}")
         if not 0.0 <= self.tau_score <= 1.0:
             raise ValueError(f"tau_score must be in [0, 1], got {self.tau_score}")
         for name in ("pnp_method", "pnp_fallback"):
@@ -306,8 +348,21 @@ def select_correspondences(query: np.ndarray, keys: np.ndarray, tau_corr: float,
 
 
 def log_normaliser(query: np.ndarray, keys: np.ndarray, chunk_pixels: int = 128) -> np.ndarray:
-    """logsumexp_Y (query @ keys.T) per row: (M,) float32 for query (M, E), keys (N, E)."""
-    return select_correspondences(query, keys, 1.0, chunk_pixels)[2]
+    """logsumexp_Y (query @ keys.T) per row: (M,) float32 for query (M, E), keys (N, E); the same
+    numbers as :func:`select_correspondences`' normalisers, without selecting matches."""
+    query = np.asarray(query, dtype=np.float32)
+    keys_t = np.ascontiguousarray(np.asarray(keys, dtype=np.float32).T)
+    normaliser = np.empty(len(query), dtype=np.float32)
+    logits_buffer = np.empty((min(chunk_pixels, len(query)), keys_t.shape[1]), dtype=np.float32)
+    for start in range(0, len(query), chunk_pixels):
+        block = query[start:start + chunk_pixels]
+        logits = logits_buffer[:len(block)]
+        np.matmul(block, keys_t, out=logits)
+        best = logits.max(axis=1, keepdims=True)
+        logits -= best
+        np.exp(logits, out=logits)
+        normaliser[start:start + len(block)] = best[:, 0] + np.log(logits.sum(axis=1))
+    return normaliser
 
 
 def limit_matches_per_row(row: np.ndarray, point: np.ndarray, limit: int, seed: int = 0
@@ -366,6 +421,13 @@ def density_filter(R: np.ndarray, k: int, tau_dens: float) -> tuple[np.ndarray, 
     cell = rotation_to_cell(R, k)
     cells, cell_of, counts = np.unique(cell, return_inverse=True, return_counts=True)
     return cells, counts, cell_of.reshape(-1)
+
+
+def density_threshold(params: InferenceParams, hypotheses: int) -> float:
+    """The count a cell must exceed to be kept: τ_dens, or τ_dens · H / H_ref (params.dens_reference)."""
+    if params.dens_reference is None:
+        return float(params.tau_dens)
+    return float(params.tau_dens) * hypotheses / float(params.dens_reference)
 
 
 def dense_groups(counts: np.ndarray, cell_of: np.ndarray, tau_dens: float, max_groups: int) -> list[np.ndarray]:
@@ -442,6 +504,47 @@ def solve_group_poses(uv: np.ndarray, model_points: np.ndarray, K: np.ndarray, g
     good = (np.isfinite(R).all(axis=(1, 2)) & np.isfinite(t).all(axis=1) & (t[:, 2] > 0)
             & (np.abs(t).max(axis=1, initial=0.0) < MAX_TRANSLATION_MM))
     return R[good], t[good], np.asarray(solved, dtype=np.int64)[good]
+
+
+def refine_on_matches(R: np.ndarray, t: np.ndarray, uv: np.ndarray, model_points: np.ndarray, K: np.ndarray,
+                      params: InferenceParams, rounds: int = 2, pixel: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Each pose (R (P, 3, 3), t (P, 3)) refit on the correspondences (uv (C, 2), model_points (C, 3))
+    it explains (:attr:`InferenceParams.refine_matches`): of each pixel's matches (pixel (C,), the
+    correspondences' pixel ids; None: every correspondence its own), the one the pose reprojects
+    best, if within ransac_reprojection_error (a pixel's several near-miss matches would otherwise
+    all pull on the pose). A pose with fewer than min_inliers of them, or whose refit is not finite
+    or puts the object behind the camera, is kept as it was."""
+    K = np.asarray(K, dtype=np.float64)
+    R_out, t_out = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
+    X = np.ascontiguousarray(model_points, dtype=np.float64)
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    limit = params.ransac_reprojection_error ** 2
+    for i in range(len(R_out)):
+        rvec, tvec = cv2.Rodrigues(R_out[i])[0], t_out[i].reshape(3, 1).copy()
+        refit = False
+        for _ in range(rounds):
+            camera = X @ cv2.Rodrigues(rvec)[0].T + tvec.reshape(3)
+            depth = camera[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                projected = (camera @ K.T)[:, :2] / depth[:, None]
+            error = ((projected - uv) ** 2).sum(axis=1)
+            inliers = np.flatnonzero((depth > 0) & (error < limit))
+            if pixel is not None and len(inliers):
+                order = inliers[np.lexsort((error[inliers], pixel[inliers]))]
+                first = np.concatenate([[True], pixel[order][1:] != pixel[order][:-1]])
+                inliers = np.sort(order[first])
+            if len(inliers) < params.min_inliers:
+                break
+            if len(inliers) > params.refine_points:
+                inliers = inliers[np.linspace(0, len(inliers) - 1, params.refine_points).round().astype(np.int64)]
+            new_rvec, new_tvec = cv2.solvePnPRefineLM(X[inliers], uv[inliers], K, None, rvec.copy(), tvec.copy())
+            if not (np.isfinite(new_rvec).all() and np.isfinite(new_tvec).all() and new_tvec[2, 0] > 0):
+                break
+            rvec, tvec, refit = new_rvec, new_tvec, True
+        if refit:
+            R_out[i], t_out[i] = cv2.Rodrigues(rvec)[0], tvec.reshape(3)
+    return R_out, t_out
 
 
 # --------------------------------------------------------------------------------------------
@@ -523,8 +626,8 @@ def _min_filter(depth: np.ndarray, radius: int) -> np.ndarray:
 
 
 def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: PointSet,
-                params: InferenceParams, matches: Correspondences | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                params: InferenceParams, matches: Correspondences | None = None,
+                outside_normaliser: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """γ_desc and γ_mask (each (P,)) of poses R (P, 3, 3), t (P, 3) mm.
 
     Over the visible projected model points (:func:`visible_projections`, tolerance
@@ -533,7 +636,9 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
     with no visible point get -inf for both. log p at the mask pixels is the logit less stage 2's
     normaliser (``matches``; recomputed when None). At other pixels it is taken as uniform, -log N (a zero
     term), unless params.score_descriptors_outside_mask. Chunked over poses
-    (params.chunk_elements poses × points at once).
+    (params.chunk_elements poses × points at once). outside_normaliser: an (H * W,) float32 array,
+    NaN where not yet known, that keeps the softmax normalisers of the pixels outside the mask
+    between calls on the same crop (filled here as needed; None: a new one).
     """
     height, width = stage1.height, stage1.width
     if matches is None:
@@ -542,8 +647,11 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
     row_of_pixel = np.full(height * width, -1, dtype=np.int64)
     row_of_pixel[matches.mask_pixel] = np.arange(len(matches.mask_pixel))
     descriptors = stage1.descriptors.reshape(height * width, -1)
-    mask = stage1.mask.reshape(-1)
-    outside_normaliser = np.full(height * width, np.nan, dtype=np.float32)  # filled on demand
+    if params.score_mask == "amodal" and stage1.amodal is None:
+        raise ValueError("score_mask='amodal' needs the stage-1 amodal mask")
+    mask = (stage1.amodal if params.score_mask == "amodal" else stage1.mask).reshape(-1)
+    if outside_normaliser is None:
+        outside_normaliser = np.full(height * width, np.nan, dtype=np.float32)  # filled on demand
     focal = 0.5 * (stage1.K[0, 0] + stage1.K[1, 1])
     poses = len(R)
     gamma_desc = np.full(poses, -np.inf)
@@ -630,10 +738,12 @@ def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = Infe
     timing["hypotheses"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    _, cell_counts, cell_of = density_filter(R_hyp, params.k, params.tau_dens)
-    groups = dense_groups(cell_counts, cell_of, params.tau_dens, params.max_groups)
+    threshold = density_threshold(params, len(R_hyp))
+    _, cell_counts, cell_of = density_filter(R_hyp, params.k, threshold)
+    groups = dense_groups(cell_counts, cell_of, threshold, params.max_groups)
     timing["density"] = time.perf_counter() - clock
-    dense = cell_counts > params.tau_dens
+    counts["density_threshold"] = threshold
+    dense = cell_counts > threshold
     counts["dense_cells"] = int(dense.sum())
     counts["hypotheses_kept"] = int(cell_counts[dense].sum())
     counts["groups"] = len(groups)
@@ -648,9 +758,26 @@ def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = Infe
         return _empty_result(timing, counts)
 
     clock = time.perf_counter()
-    gamma_desc, gamma_mask = score_poses(R, t, stage1, points, params, matches)
+    outside = np.full(stage1.height * stage1.width, np.nan, dtype=np.float32)
+    gamma_desc, gamma_mask = score_poses(R, t, stage1, points, params, matches, outside)
     scores = gamma_desc + gamma_mask
     keep = score_filter(scores, params.tau_score)
+    if params.refine_matches and keep.any():
+        # The poses τ_score keeps, refit on the crop's matches, scored again and filtered again.
+        timing["scoring"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        kept = np.flatnonzero(keep)
+        R, t = R.copy(), t.copy()
+        R[kept], t[kept] = refine_on_matches(R[kept], t[kept], matches.uv, points.points[matches.point], stage1.K,
+                                             params, pixel=matches.pixel)
+        timing["refinement"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        gamma_desc, gamma_mask = gamma_desc.copy(), gamma_mask.copy()
+        gamma_desc[kept], gamma_mask[kept] = score_poses(R[kept], t[kept], stage1, points, params, matches,
+                                                         outside)
+        scores = gamma_desc + gamma_mask
+        keep = keep & score_filter(np.where(keep, scores, -np.inf), params.tau_score)
+        clock -= timing["scoring"]  # scoring's time: both passes
     counts["poses_before_score"] = int(np.isfinite(scores).sum())
     counts["poses_after_score"] = int(keep.sum())
     kept = np.flatnonzero(keep)

@@ -7,12 +7,12 @@ per object, from the evaluated dataset's models unless ``models`` names another 
 poses taken back to the real camera. Parameters: :class:`Corr2Distrib` (``bopdist methods
 corr2distrib`` lists them with their defaults).
 
-Stage-1 cache: ``cache_dir/<weights sha256[:16]>/<crop key>.npz`` holding the visible-mask
-probability, descriptors and local frames as float16. Inference always uses the float16 values
+Stage-1 cache: ``cache_dir/<weights sha256[:16]>/<crop key>.npz`` holding the visible- and
+amodal-mask probabilities, descriptors and local frames as float16. Inference always uses the float16 values
 (also when it has just computed them), so a cached and an uncached run give identical poses, and
 a sweep over k / τ_corr / τ_dens / τ_score runs the network once per crop. The crop key hashes
-the image bytes, K, the box, the crop size and padding: a changed image or box is never served a
-stale entry.
+the image bytes, K, the box, the crop size and padding (and the object, for an object-conditioned
+network): a changed image or box is never served a stale entry.
 
 Stage-2 cache: ``cache_dir/<weights sha256[:16]>/matches/<crop key>_<key>.npz``, the crop's
 correspondences (the mask pixels, the (pixel, point) matches after τ_corr and the per-pixel cap,
@@ -44,7 +44,7 @@ from methods.corr2distrib.crops import crop_camera, warp
 from methods.corr2distrib.inference import (Correspondences, InferenceParams, PointSet, Stage1Output,
                                             find_correspondences, infer, infer_single, single_pose_params)
 
-#: The bundled checkpoint: the ``cpu`` preset trained on the synthetic dataset (``make train``).
+#: The bundled checkpoint: the ``cpu-v1`` preset trained on the synthetic dataset (``make train``).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "synth-cpu.pt"
 DEFAULT_CACHE = "results/cache/corr2distrib-stage1"
 #: What reading a cache entry (.npz) raises when it is cut short, garbled or not one of ours.
@@ -69,9 +69,10 @@ class Corr2Distrib(Method):
     """
 
     name = "corr2distrib"
-    sweep_grid = {"k": [3, 4, 5, 6], "tau_corr": [0.60, 0.65, 0.70, 0.75, 0.80], "tau_dens": [5, 10, 15, 20],
+    # The paper's Table III values, and k = 2 (the default here: docs/corr2distrib.md).
+    sweep_grid = {"k": [2, 3, 4, 5, 6], "tau_corr": [0.60, 0.65, 0.70, 0.75, 0.80], "tau_dens": [5, 10, 15, 20],
                   "tau_score": [0.80, 0.85, 0.90, 0.95]}
-    train_presets = ("cpu", "paper")
+    train_presets = ("cpu", "cpu-v1", "paper")
 
     @classmethod
     def parameters(cls) -> dict:
@@ -189,6 +190,8 @@ class Corr2Distrib(Method):
         digest.update(np.asarray(request.K, np.float64).tobytes())
         digest.update(np.asarray(request.box, np.float64).tobytes())
         digest.update(f"{self.model.crop_size} {self.model.padding}".encode())
+        if self.model.query.objects > 1:  # an object-conditioned network's outputs depend on the object
+            digest.update(f" obj {int(request.obj_id)}".encode())
         return f"{request.scene_id:06d}_{request.im_id:06d}_{request.inst_id:04d}_{digest.hexdigest()[:20]}"
 
     def stage1(self, request: CropRequest, camera) -> tuple[Stage1Output, bool]:
@@ -198,21 +201,25 @@ class Corr2Distrib(Method):
             try:
                 with np.load(path) as stored:
                     mask, descriptors, frames = stored["mask"], stored["descriptors"], stored["frames"]
+                    # Entries written before the amodal mask was kept have none: computed again when needed.
+                    amodal = stored["amodal"] if "amodal" in stored.files else None
                 if not (mask.ndim == 2 and descriptors.shape[:2] == frames.shape[:2] == mask.shape
-                        and descriptors.ndim == 3 and frames.shape[2:] == (3, 3)):
+                        and descriptors.ndim == 3 and frames.shape[2:] == (3, 3)
+                        and (amodal is None or amodal.shape == mask.shape)):
                     raise ValueError(f"arrays of shapes {mask.shape}, {descriptors.shape}, {frames.shape}")
-                return Stage1Output(mask, descriptors, frames, camera.K), True
+                if amodal is not None or self.params.score_mask != "amodal":
+                    return Stage1Output(mask, descriptors, frames, camera.K, amodal), True
             except UNREADABLE_ENTRY as error:
                 _unusable_entry(path, "stage-1", error)  # recomputed and replaced below
         crop = warp(request.image, camera)
-        mask, _, descriptors, frames = self.model.forward(crop)
-        mask, descriptors, frames = (a.astype(np.float16) for a in (mask, descriptors, frames))
+        mask, amodal, descriptors, frames = self.model.forward(crop, request.obj_id)
+        mask, amodal, descriptors, frames = (a.astype(np.float16) for a in (mask, amodal, descriptors, frames))
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-            np.savez(tmp, mask=mask, descriptors=descriptors, frames=frames)
+            np.savez(tmp, mask=mask, amodal=amodal, descriptors=descriptors, frames=frames)
             tmp.replace(path)
-        return Stage1Output(mask, descriptors, frames, camera.K), False
+        return Stage1Output(mask, descriptors, frames, camera.K, amodal), False
 
     # Stage 2 --------------------------------------------------------------------------------
     def _stage2_params(self) -> InferenceParams:

@@ -26,8 +26,11 @@ CHECKPOINT_VERSION = 1
 
 def build_networks(config: dict) -> tuple[QueryNetwork, KeyModels]:
     """The networks described by a training config (see train.TrainConfig)."""
+    decoder = config.get("decoder_channels")
     query = QueryNetwork(config["width"], config["descriptor_dim"], config["frame_repr"],
-                         config.get("min_channels", 0))
+                         config.get("min_channels", 0), tuple(decoder) if decoder else None,
+                         len(config["obj_ids"]) if config.get("object_heads", False) else 1,
+                         bool(config.get("global_frame", False)))
     keys = KeyModels(config["obj_ids"], torch.tensor(config["centres"]), torch.tensor(config["radii"]),
                      config["descriptor_dim"], config["frame_repr"], config["siren_width"], config["siren_layers"],
                      config.get("siren_omega0", 30.0), config.get("siren_first_omega0"))
@@ -91,12 +94,19 @@ class Corr2DistribModel:
     def padding(self) -> float:
         return float(self.config["padding"])
 
+    def object_index(self, obj_id: int) -> int:
+        """The index of obj_id's output block (and key model); KeyError when not trained on it."""
+        return self.keys.index(obj_id)
+
     @torch.no_grad()
-    def forward(self, crop: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Stage 1 on a crop (S, S, 3) uint8: (visible mask probability (S, S), amodal probability
-        (S, S), descriptors (S, S, E), local frames R_{C<-L} (S, S, 3, 3)), float32."""
+    def forward(self, crop: np.ndarray, obj_id: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Stage 1 on a crop (S, S, 3) uint8 of object obj_id (needed by object-conditioned
+        networks): (visible mask probability (S, S), amodal probability (S, S), descriptors
+        (S, S, E), local frames R_{C<-L} (S, S, 3, 3)), float32."""
         image = torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1)[None].float() / 255.0
-        mask_logits, descriptors, frame_channels = self.query(image)
+        index = None if obj_id is None or self.query.objects == 1 else [self.object_index(obj_id)]
+        mask_logits, descriptors, frame_channels = self.query(image, index)
         masks = torch.sigmoid(mask_logits[0])
         frames = frames_from_output(frame_channels[0].permute(1, 2, 0), self.config["frame_repr"])
         return (masks[0].numpy(), masks[1].numpy(), descriptors[0].permute(1, 2, 0).contiguous().numpy(),

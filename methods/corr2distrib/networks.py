@@ -11,6 +11,14 @@ Heads, per pixel of the crop (METHOD.md):
 - local frame ψ_LF = R_{C<-L_X} in the crop camera (allocentric, see crops.py): 3 channels
   (rotation vector) or 6 (two columns, Gram-Schmidt), ``frame_repr``.
 
+Object conditioning (``objects`` > 1): besides the shared 1x1 output layer, one block of 2 + E + F
+output channels per object, added to the shared outputs (zero at initialisation); ``forward(image,
+object_index)`` adds each crop's own object's block (SurfEmb's per-object outputs: one network, a
+1x1 output layer per object). ``global_frame``: a pooled path
+from the stride-32 features (global average pool, one linear layer per object) whose F channels
+are added to every pixel's frame channels before they become a rotation: one orientation per crop
+that the per-pixel channels refine (aimed at the per-crop bias of the per-pixel frames).
+
 Keys φ, one SIREN per object (sine layers, ω0 = 30; input: the model point normalised by the
 object's bounding sphere): φ_d(X) ∈ R^E and φ_LF(X) = R_{L_X<-O} in the same representation.
 """
@@ -109,39 +117,77 @@ class QueryNetwork(nn.Module):
     frame channels (B, 3 or 6, S, S). S must be a multiple of 32. min_channels: the fewest
     channels of a decoder level and of the full-resolution layer (at width 0.25 the encoder's
     16-channel stride-2/4 skips would otherwise leave the 2 + E + 6 outputs of the head a
-    16- and then 8-channel bottleneck, fewer than the outputs themselves); 0: the skips' widths."""
+    16- and then 8-channel bottleneck, fewer than the outputs themselves); 0: the skips' widths.
+    decoder_channels: the widths of the four decoder levels (strides 16, 8, 4, 2) and of the
+    full-resolution layer, five numbers (SurfEmb's decoder: 512, 256, 256, 128, 64); None: from the
+    skips and min_channels. objects: output blocks (one per object, selected by ``object_index`` in
+    forward; 1: one shared head). global_frame: the pooled per-crop frame path (module docstring)."""
 
     def __init__(self, width: float = 0.25, descriptor_dim: int = 12, frame_repr: str = "axis_angle",
-                 min_channels: int = 0):
+                 min_channels: int = 0, decoder_channels: tuple[int, ...] | None = None, objects: int = 1,
+                 global_frame: bool = False):
         super().__init__()
         if frame_repr not in FRAME_CHANNELS:
             raise ValueError(f"frame_repr must be one of {sorted(FRAME_CHANNELS)}, got {frame_repr!r}")
+        if decoder_channels is not None and len(decoder_channels) != 5:
+            raise ValueError(f"decoder_channels must be five widths (strides 16, 8, 4, 2, 1), got {decoder_channels}")
+        if objects < 1:
+            raise ValueError(f"objects must be >= 1, got {objects}")
         self.descriptor_dim = descriptor_dim
         self.frame_repr = frame_repr
+        self.objects = int(objects)
+        self.outputs = 2 + descriptor_dim + FRAME_CHANNELS[frame_repr]
         self.encoder = ResNet18Encoder(width)
         skips = self.encoder.channels  # strides 2, 4, 8, 16, 32
         decoder = []
         previous = skips[-1]
-        for skip in reversed(skips[:-1]):  # up to strides 16, 8, 4, 2
-            out = max(skip, min_channels)
+        for level, skip in enumerate(reversed(skips[:-1])):  # up to strides 16, 8, 4, 2
+            out = decoder_channels[level] if decoder_channels is not None else max(skip, min_channels)
             decoder.append(nn.Sequential(_conv_bn_relu(previous + skip, out), _conv_bn_relu(out, out)))
             previous = out
         self.decoder = nn.ModuleList(decoder)
         full = max(8, skips[0] // 2)
         self.image_skip = _conv_bn_relu(3, full)
-        if min_channels:
+        full_out = decoder_channels[4] if decoder_channels is not None else max(full, min_channels)
+        if decoder_channels is not None or min_channels:
             # The full-resolution layer: 1x1 (a 3x3 at S x S would cost more than the rest of the network).
-            full_out = max(full, min_channels)
             self.full_resolution = nn.Sequential(nn.Conv2d(previous + full, full_out, 1, bias=False),
                                                  nn.BatchNorm2d(full_out), nn.ReLU(inplace=True))
             full = full_out
         else:
             self.full_resolution = _conv_bn_relu(previous + full, full)
-        self.head = nn.Conv2d(full, 2 + descriptor_dim + FRAME_CHANNELS[frame_repr], 1)
+        self.head = nn.Conv2d(full, self.outputs, 1)
+        self.object_head = None
+        if self.objects > 1:
+            # Per-object output channels on top of the shared ones, zero at the start: early on every
+            # object trains the shared head (measured: 8 separate heads from the start learned the
+            # frames slower, 57-92° against 50° after 1,200 steps), then each object's own block grows.
+            self.object_head = nn.Conv2d(full, self.outputs * self.objects, 1)
+            with torch.no_grad():
+                self.object_head.weight.zero_()
+                self.object_head.bias.zero_()
+        self.global_frame = None
+        if global_frame:
+            self.global_frame = nn.Linear(skips[-1], FRAME_CHANNELS[frame_repr] * self.objects)
+            with torch.no_grad():  # starts as no change to the per-pixel frames
+                self.global_frame.weight.mul_(0.1)
+                self.global_frame.bias.zero_()
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
 
-    def forward(self, image: torch.Tensor):
+    def _select(self, out: torch.Tensor, object_index, channels: int) -> torch.Tensor:
+        """Each crop's own object's block of channels: (B, objects * channels, ...) -> (B, channels, ...)."""
+        if self.objects == 1:
+            return out
+        if object_index is None:
+            raise ValueError(f"this network has {self.objects} object heads: forward needs each crop's object index")
+        index = torch.as_tensor(object_index, dtype=torch.long, device=out.device).reshape(-1)
+        if len(index) != out.shape[0] or bool(((index < 0) | (index >= self.objects)).any()):
+            raise ValueError(f"object indices {index.tolist()} do not fit {out.shape[0]} crops and {self.objects} heads")
+        blocks = out.reshape(out.shape[0], self.objects, channels, *out.shape[2:])
+        return blocks[torch.arange(out.shape[0], device=out.device), index]
+
+    def forward(self, image: torch.Tensor, object_index=None):
         if image.shape[-1] % 32 or image.shape[-2] % 32:
             raise ValueError(f"crop size must be a multiple of 32, got {tuple(image.shape[-2:])}")
         x = (image - self.mean) / self.std
@@ -152,9 +198,16 @@ class QueryNetwork(nn.Module):
             out = block(torch.cat([out, skip], dim=1))
         out = F.interpolate(out, size=image.shape[-2:], mode="bilinear", align_corners=False)
         out = self.full_resolution(torch.cat([out, self.image_skip(x)], dim=1))
-        out = self.head(out)
+        features_full = out
+        out = self.head(features_full)
+        if self.object_head is not None:
+            out = out + self._select(self.object_head(features_full), object_index, self.outputs)
         E = self.descriptor_dim
-        return out[:, :2], out[:, 2:2 + E], out[:, 2 + E:]
+        frames = out[:, 2 + E:]
+        if self.global_frame is not None:
+            pooled = self.global_frame(features[-1].mean(dim=(2, 3)))
+            frames = frames + self._select(pooled, object_index, frames.shape[1])[:, :, None, None]
+        return out[:, :2], out[:, 2:2 + E], frames
 
 
 class SineLayer(nn.Module):

@@ -124,7 +124,7 @@ class Corr2DistribOracle(Corr2Distrib):
                     rng = np.random.default_rng([self.seed, request.scene_id, request.im_id, request.inst_id])
                     oracle_frames = random_rotations(len(v), self.frame_noise_deg, rng) @ oracle_frames
                 frames[v, u] = oracle_frames
-        return Stage1Output(mask, descriptors, frames, network.K)
+        return Stage1Output(mask, descriptors, frames, network.K, network.amodal)
 
     def _gt_pose(self, request: CropRequest) -> tuple[np.ndarray, np.ndarray]:
         instance = gt_instance(self.name, self.dataset, request)

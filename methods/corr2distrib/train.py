@@ -48,8 +48,8 @@ class TrainConfig:
     """One training run. crop_size/padding: crops (px, crop side / box side); width: UNet channel
     multiplier of ResNet18's; E = descriptor_dim; frame_repr "axis_angle" (3 channels) or "6d";
     siren_width/layers: the keys; positives/negatives per crop (InfoNCE); model_points: |P| at
-    inference; steps x batch_size crops; AdamW with lr (keys: lr x key_lr_scale), linear warm-up then
-    cosine decay; siren_omega0: ω0 of the keys' sine layers (siren_first_omega0: of the first one,
+    inference; steps x batch_size crops; the optimiser at lr (keys: lr x key_lr_scale), linear warm-up
+    then the schedule; siren_omega0: ω0 of the keys' sine layers (siren_first_omega0: of the first one,
     None: the same); min_channels: the fewest channels of the UNet's decoder levels and
     full-resolution layer (networks.QueryNetwork; 0: the skips' widths); init: a checkpoint
     (model.pt or last.pt) of the same networks that this run starts from instead of a random
@@ -60,7 +60,14 @@ class TrainConfig:
     ψ_LF(x)·φ_LF(X) of a match X a few mm from the true point is only near the pose when φ_LF barely
     turns over those mm; the SIREN's sine features (ω0 = 30) give a frame field that turns by
     15-40° over 5 mm (measured on the 14,000-step cpu weights), so the hypotheses of near-miss
-    matches scatter over SO(3)."""
+    matches scatter over SO(3). frame_smooth_start: the term applies from this fraction of the
+    steps on (0: throughout). optimizer "adamw" or "adam"; schedule "cosine" (to 0 at the last
+    step) or "constant", after the linear warm-up; clip_grad: gradient-norm clip (0: none), over
+    both networks together or, clip_per_network, each on its own. object_heads: per-object output
+    channels (networks.QueryNetwork); global_frame: the pooled per-crop frame path;
+    decoder_channels: five decoder widths (None: from the skips and min_channels).
+    frame_weight_late: the frame loss's weight from frame_weight_start x steps on (None: frame_weight
+    throughout). Docs: docs/corr2distrib.md."""
 
     preset: str = "cpu"
     crop_size: int = 96
@@ -89,15 +96,64 @@ class TrainConfig:
     init: str | None = None
     frame_smooth_weight: float = 0.0
     frame_smooth_mm: float = 5.0
+    frame_smooth_start: float = 0.0
+    object_heads: bool = False
+    global_frame: bool = False
+    decoder_channels: tuple[int, ...] | None = None
+    optimizer: str = "adamw"
+    schedule: str = "cosine"
+    clip_grad: float = 5.0
+    clip_per_network: bool = False
+    frame_weight_late: float | None = None
+    frame_weight_start: float = 0.8
+
+    def __post_init__(self):
+        if self.optimizer not in ("adam", "adamw"):
+            raise ValueError(f"optimizer must be adam or adamw, got {self.optimizer!r}")
+        if self.schedule not in ("cosine", "constant"):
+            raise ValueError(f"schedule must be cosine or constant, got {self.schedule!r}")
+        if not 0.0 <= self.frame_smooth_start <= 1.0 or not 0.0 <= self.frame_weight_start <= 1.0:
+            raise ValueError("frame_smooth_start and frame_weight_start are fractions of the run, in [0, 1]")
+        if self.crop_size % 32:
+            raise ValueError(f"crop_size must be a multiple of 32, got {self.crop_size}")
+        if isinstance(self.decoder_channels, str):  # --param decoder_channels=512,256,256,128,64 ("": none)
+            text = self.decoder_channels.strip()
+            object.__setattr__(self, "decoder_channels", tuple(int(v) for v in text.split(",")) if text else None)
+        elif self.decoder_channels is not None:
+            object.__setattr__(self, "decoder_channels", tuple(int(v) for v in self.decoder_channels))
+
+    def frame_smoothing_on(self, step: int) -> bool:
+        """Whether the keys' frame smoothness term applies at this step (only from frame_smooth_start
+        x steps on: key frames stay free while the query network learns)."""
+        return bool(self.frame_smooth_weight) and step >= self.frame_smooth_start * self.steps
+
+    def frame_weight_at(self, step: int) -> float:
+        """The frame loss's weight at a step: frame_weight, then frame_weight_late from
+        frame_weight_start x steps on (None: no change)."""
+        if self.frame_weight_late is not None and step >= self.frame_weight_start * self.steps:
+            return self.frame_weight_late
+        return self.frame_weight
 
 
 PRESETS = {
-    # 96 px, x0.25 UNet with 32-channel thin levels + 8 SIRENs of width 128: ~0.7 s per step of 16 crops
-    # on one core.
-    "cpu": TrainConfig(),
-    "paper": TrainConfig(preset="paper", crop_size=224, width=1.0, min_channels=0, frame_repr="axis_angle",
-                         siren_width=256, positives=1024, negatives=1024, model_points=50000, steps=100000, lr=1e-3,
-                         threads=0),
+    # 64 px, x0.25 UNet with 32-channel thin levels, per-object output channels, 8 SIRENs of width 128:
+    # ~0.35 s per step of 16 crops on one core (half a 96 px step). Key frames are free for the first
+    # 80 % of the run, then smoothed. (The pooled frame path, global_frame, is off: not better after
+    # 1,200 steps, and with 8 separate object heads it was much worse.)
+    "cpu": TrainConfig(crop_size=64, object_heads=True, steps=30000, frame_smooth_weight=1.0,
+                       frame_smooth_start=0.8),
+    # What the bundled synth-cpu.pt was trained with before (96 px, one shared head); `make train-v1`.
+    "cpu-v1": TrainConfig(preset="cpu-v1"),
+    # The paper's configuration as far as it is stated (SurfEmb's code, which Corr2Distrib builds on):
+    # 224 px crops, a full-width ResNet18-UNet whose decoder has 512/256/256/128/64 channels, per-object
+    # outputs, SIREN keys of width 256, 50k model points, Adam at 1e-4 for the CNN and 3e-5 for the keys
+    # (key_lr_scale 0.3), 2,000 warm-up steps then constant. Not reproducible here: ImageNet weights for
+    # the encoder (none can be downloaded: trained from scratch) and a GPU (threads=0: torch's default).
+    "paper": TrainConfig(preset="paper", crop_size=224, width=1.0, min_channels=0,
+                         decoder_channels=(512, 256, 256, 128, 64), object_heads=True, frame_repr="axis_angle",
+                         siren_width=256, positives=1024, negatives=1024, model_points=50000, steps=100000,
+                         optimizer="adam", lr=1e-4, key_lr_scale=0.3, weight_decay=0.0, warmup_steps=2000,
+                         schedule="constant", clip_grad=0.0, threads=0),
 }
 
 
@@ -164,7 +220,7 @@ def make_batch(crops: CropSet, surfaces: dict[int, np.ndarray], config: TrainCon
         obj_ids.append(obj_id)
         rotations.append(_rotation_z(turns) @ crops.records["R"][i])
     offsets = None
-    if config.frame_smooth_weight:
+    if config.frame_smoothing_on(step):
         # A generator of their own: the batches of a run without the term stay as they were.
         offset_rng = np.random.default_rng([config.seed, step, 1])
         offsets = [offset_rng.normal(0.0, config.frame_smooth_mm, (len(p), 3)) for p in points]
@@ -181,8 +237,12 @@ def geodesic_angle(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     return torch.acos(torch.clamp((trace - 1) / 2, -1 + 1e-6, 1 - 1e-6))
 
 
-def losses(query, keys, batch: Batch, config: TrainConfig) -> dict[str, torch.Tensor]:
-    mask_logits, descriptors, frame_channels = query(batch.images)
+def losses(query, keys, batch: Batch, config: TrainConfig, step: int | None = None) -> dict[str, torch.Tensor]:
+    """The loss terms of a batch; step (None: the run's last) decides the scheduled weights."""
+    step = config.steps if step is None else step
+    index = [keys.index(o) for o in batch.obj_ids] if query.objects > 1 else None
+    mask_logits, descriptors, frame_channels = query(batch.images, index)
+    smoothing = config.frame_smoothing_on(step) and batch.offsets is not None
     mask_loss = (F.binary_cross_entropy_with_logits(mask_logits[:, 0], batch.visible)
                  + F.binary_cross_entropy_with_logits(mask_logits[:, 1], batch.amodal))
     nce, frame, smooth = [], [], []
@@ -200,13 +260,13 @@ def losses(query, keys, batch: Batch, config: TrainConfig) -> dict[str, torch.Te
         key_frames = frames_from_output(key_frame_channels[:P], config.frame_repr)
         predicted = query_frames @ key_frames
         frame.append(geodesic_angle(predicted, batch.R[b].expand_as(predicted)).mean())
-        if config.frame_smooth_weight:
+        if smoothing:
             moved = torch.from_numpy((batch.points[b] + batch.offsets[b]).astype(np.float32))
             moved_frames = frames_from_output(keys(obj_id, moved)[1], config.frame_repr)
             smooth.append(geodesic_angle(key_frames, moved_frames).mean())
     nce_loss = torch.stack(nce).mean()
     frame_loss = torch.stack(frame).mean()
-    total = mask_loss + nce_loss + config.frame_weight * frame_loss
+    total = mask_loss + nce_loss + config.frame_weight_at(step) * frame_loss
     out = {"total": total, "mask": mask_loss, "nce": nce_loss, "frame": frame_loss}
     if smooth:
         out["frame_smooth"] = torch.stack(smooth).mean()
@@ -236,14 +296,23 @@ def surface_samples(dataset: BopDataset, obj_ids: list[int], count: int = 20000,
 
 # What must agree between a run and the checkpoint it starts from (TrainConfig.init).
 NETWORK_FIELDS = ("crop_size", "padding", "width", "min_channels", "descriptor_dim", "frame_repr", "siren_width",
-                  "siren_layers", "siren_omega0", "siren_first_omega0", "obj_ids", "centres", "radii")
+                  "siren_layers", "siren_omega0", "siren_first_omega0", "obj_ids", "centres", "radii",
+                  "object_heads", "global_frame", "decoder_channels")
+#: What a field added since a checkpoint was saved reads as there (the networks it had then).
+NETWORK_DEFAULTS = {"object_heads": False, "global_frame": False, "decoder_channels": None, "min_channels": 0}
+
+
+def _listed(value):
+    """Tuples as lists (a config read back from a checkpoint holds lists)."""
+    return list(value) if isinstance(value, tuple) else value
 
 
 def load_init(path, full_config: dict) -> dict:
     """The checkpoint a run starts from (TrainConfig.init), checked against the run's networks."""
     checkpoint = load_checkpoint(path)
     saved = checkpoint["config"]
-    changed = [k for k in NETWORK_FIELDS if saved.get(k) != full_config.get(k)]
+    changed = [k for k in NETWORK_FIELDS
+               if _listed(saved.get(k, NETWORK_DEFAULTS.get(k))) != _listed(full_config.get(k, NETWORK_DEFAULTS.get(k)))]
     if changed:
         raise DataFileError(f"{path}: init checkpoint of other networks ({', '.join(changed)} differ: "
                             + "; ".join(f"{k} {saved.get(k)!r} there, {full_config.get(k)!r} here" for k in changed)
@@ -252,8 +321,11 @@ def load_init(path, full_config: dict) -> dict:
 
 
 def learning_rate(config: TrainConfig, step: int) -> float:
+    """Linear warm-up over warmup_steps, then constant or cosine decay to 0 at the last step."""
     if step < config.warmup_steps:
         return config.lr * (step + 1) / config.warmup_steps
+    if config.schedule == "constant":
+        return config.lr
     progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
     return config.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
 
@@ -320,16 +392,19 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
     parameters = list(query.parameters()) + list(keys.parameters())
     # The keys learn at key_lr_scale x lr: a SIREN's sine arguments move ω0 = 30 times faster than its
     # weights, and at the query network's rate the keys (and with them InfoNCE) collapse.
-    optimizer = torch.optim.AdamW([{"params": list(query.parameters()), "scale": 1.0},
-                                   {"params": list(keys.parameters()), "scale": config.key_lr_scale}],
-                                  lr=config.lr, weight_decay=config.weight_decay)
+    groups = [{"params": list(query.parameters()), "scale": 1.0},
+              {"params": list(keys.parameters()), "scale": config.key_lr_scale}]
+    optimizer_class = torch.optim.AdamW if config.optimizer == "adamw" else torch.optim.Adam
+    optimizer = optimizer_class(groups, lr=config.lr, weight_decay=config.weight_decay)
     history: list[list[float]] = []
     step = 0
     last = out_dir / "last.pt"
     if last.exists():
         checkpoint = load_checkpoint(last)
         # A resumed run no longer needs its init checkpoint (None: that file is gone; the saved hash stands).
-        ignored = ("crops", "models") + (("init_sha256",) if full_config.get("init_sha256", "") is None else ())
+        # The preset's name is not compared, its fields are (runs saved as "cpu" before cpu-v1 existed resume).
+        ignored = ("crops", "models", "preset") + (("init_sha256",) if full_config.get("init_sha256", "") is None
+                                                   else ())
         saved = {k: v for k, v in checkpoint["config"].items() if k not in ignored}
         wanted = {k: v for k, v in full_config.items() if k not in ignored}
         # A field added since the run was saved reads as its default there.
@@ -374,10 +449,15 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step) * group["scale"]
         batch = make_batch(crops, surfaces, config, step)
-        terms = losses(query, keys, batch, config)
+        terms = losses(query, keys, batch, config, step)
         optimizer.zero_grad(set_to_none=True)
         terms["total"].backward()
-        torch.nn.utils.clip_grad_norm_(parameters, 5.0)
+        if config.clip_grad and config.clip_per_network:
+            # The keys' gradients (norm 7-20) would otherwise set the clip of the CNN's (~2) too.
+            for group in optimizer.param_groups:
+                torch.nn.utils.clip_grad_norm_(group["params"], config.clip_grad)
+        elif config.clip_grad:
+            torch.nn.utils.clip_grad_norm_(parameters, config.clip_grad)
         optimizer.step()
         history.append([step] + [float(terms[name].detach()) for name in ("total", "mask", "nce", "frame")])
         step += 1

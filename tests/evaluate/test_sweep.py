@@ -13,7 +13,7 @@ from bopdist_eval.evaluate.sweep import (configuration_name, grid_configurations
 from bopdist_eval.io import DataFileError, read_json
 
 #: InferenceParams' defaults of the four swept symbols (the method's; sweep.py repeats none of them).
-DEFAULTS = {"k": 4, "tau_corr": 0.65, "tau_dens": 10, "tau_score": 0.9}
+DEFAULTS = {"k": 2, "tau_corr": 0.65, "tau_dens": 10, "tau_score": 0.9}
 
 
 def test_paper_grid_is_one_parameter_at_a_time_around_the_methods_defaults():
@@ -25,18 +25,18 @@ def test_paper_grid_is_one_parameter_at_a_time_around_the_methods_defaults():
     grid = parse_grid("corr2distrib")  # the default: paper
     assert grid.spec == "paper" and grid.defaults == DEFAULTS and grid.parameters == list(DEFAULTS)
     configs = list(grid.configurations)
-    assert len(configs) == 14 and configs[0] == DEFAULTS
+    assert len(configs) == 15 and configs[0] == DEFAULTS
     for config in configs[1:]:
         assert sum(config[key] != DEFAULTS[key] for key in DEFAULTS) == 1
-    assert {c["k"] for c in configs} == {3, 4, 5, 6}
+    assert {c["k"] for c in configs} == {2, 3, 4, 5, 6}
     assert sorted({c["tau_corr"] for c in configs}) == [0.60, 0.65, 0.70, 0.75, 0.80]
     full = parse_grid("corr2distrib", ["full"]).configurations
-    assert len(full) == 4 * 5 * 4 * 4 and full[0] == DEFAULTS
+    assert len(full) == 5 * 5 * 4 * 4 and full[0] == DEFAULTS
     assert len({configuration_name(c) for c in full}) == len(full)
     # The folder names of the sweeps run before the grids moved to the method: they resume.
-    assert grid.names()[0] == "k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9"
+    assert grid.names()[0] == "k=2_tau_corr=0.65_tau_dens=10_tau_score=0.9"
     assert grid.names()[1:3] == ["k=3_tau_corr=0.65_tau_dens=10_tau_score=0.9",
-                                 "k=5_tau_corr=0.65_tau_dens=10_tau_score=0.9"]
+                                 "k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9"]
     with pytest.raises(ValueError, match="unknown grid"):
         grid_configurations("tiny", {}, {})
 

@@ -131,7 +131,7 @@ def test_recovers_the_ground_truth_pose_as_the_top_pose(asymmetric_crop):
     assert np.all(np.diff(result.scores) <= 0)
     np.testing.assert_allclose(result.scores, result.gamma_desc + result.gamma_mask)
     assert 1.0 < result.scores[0] <= 2.0
-    assert set(result.timing) == {"correspondences", "hypotheses", "density", "pnp", "scoring"}
+    assert set(result.timing) == {"correspondences", "hypotheses", "density", "pnp", "scoring", "refinement"}
     assert result.counts["poses_after_score"] == len(result) <= result.counts["poses_before_score"]
 
 
@@ -199,6 +199,26 @@ def test_larger_tau_dens_keeps_a_subset_of_the_groups(asymmetric_crop):
     assert 0 < len(previous_groups) < len({tuple(g) for g in dense_groups(counts, cell_of, 0, 10**6)})
     counts_by_tau = [infer(stage1, points, InferenceParams(tau_dens=tau)).counts for tau in (5, 10, 20)]
     assert [c["hypotheses_kept"] for c in counts_by_tau] == sorted([c["hypotheses_kept"] for c in counts_by_tau])[::-1]
+
+
+def test_relative_tau_dens_scales_the_threshold_with_the_hypothesis_count(asymmetric_crop):
+    from methods.corr2distrib.inference import density_threshold
+
+    assert density_threshold(InferenceParams(tau_dens=10), 12345) == 10
+    assert density_threshold(InferenceParams(tau_dens=10, dens_reference=1000), 500) == 5
+    points, stage1 = asymmetric_crop
+    absolute = infer(stage1, points, InferenceParams(tau_dens=10))
+    hypotheses = absolute.counts["correspondences"]
+    # A reference of exactly this crop's hypothesis count: the same threshold, the same poses.
+    relative = infer(stage1, points, InferenceParams(tau_dens=10, dens_reference=hypotheses))
+    assert relative.counts["density_threshold"] == pytest.approx(10)
+    np.testing.assert_array_equal(relative.R, absolute.R)
+    # Twice the reference: half the threshold, a superset of the dense cells.
+    looser = infer(stage1, points, InferenceParams(tau_dens=10, dens_reference=2 * hypotheses))
+    assert looser.counts["density_threshold"] == pytest.approx(5)
+    assert looser.counts["dense_cells"] >= absolute.counts["dense_cells"]
+    with pytest.raises(ValueError, match="dens_reference"):
+        InferenceParams(dens_reference=0)
 
 
 def test_larger_tau_score_keeps_a_subset_of_the_poses(asymmetric_crop):
@@ -288,7 +308,7 @@ def test_scores_are_the_mean_log_likelihood_and_mask_over_visible_points():
     mask = np.zeros((5, 5), dtype=np.float32)
     mask[2, 2], mask[2, 3] = 1.0, 0.5
     stage1 = Stage1Output(mask=mask, descriptors=descriptors, frames=np.zeros((5, 5, 3, 3)), K=K)
-    params = InferenceParams(zbuffer_splat_radius=0, zbuffer_tolerance_px=0.0)
+    params = InferenceParams(zbuffer_splat_radius=0, zbuffer_tolerance_px=0.0, score_descriptors_outside_mask=False)
     gamma_desc, gamma_mask = score_poses(np.eye(3)[None], np.zeros((1, 3)), stage1, points, params)
 
     def log_p(descriptor, index):
@@ -308,6 +328,16 @@ def test_scores_are_the_mean_log_likelihood_and_mask_over_visible_points():
     params = InferenceParams(zbuffer_splat_radius=0, zbuffer_tolerance_px=0.0, score_descriptors_outside_mask=True)
     gamma_desc, _ = score_poses(np.eye(3)[None], np.zeros((1, 3)), stage1, points, params)
     np.testing.assert_allclose(gamma_desc, [expected], rtol=1e-5)
+
+    # γ_mask from the amodal channel when asked (the z-buffer alone hides only the object's own points)
+    amodal = np.zeros((5, 5), dtype=np.float32)
+    amodal[2, 2], amodal[2, 3] = 1.0, 0.9
+    params = InferenceParams(zbuffer_splat_radius=0, zbuffer_tolerance_px=0.0, score_mask="amodal")
+    with pytest.raises(ValueError, match="amodal"):
+        score_poses(np.eye(3)[None], np.zeros((1, 3)), stage1, points, params)
+    stage1 = Stage1Output(mask=mask, descriptors=descriptors, frames=stage1.frames, K=K, amodal=amodal)
+    _, gamma_mask = score_poses(np.eye(3)[None], np.zeros((1, 3)), stage1, points, params)
+    np.testing.assert_allclose(gamma_mask, [0.95], rtol=1e-6)
 
 
 def test_params_reject_bad_values():
@@ -346,3 +376,32 @@ def test_matches_per_pixel_are_limited_uniformly():
     np.testing.assert_array_equal(again[1], kept_point)
     same = limit_matches_per_row(row, point, 10000, seed=0)
     np.testing.assert_array_equal(same[1], point)
+
+
+def test_refinement_refits_a_pose_on_the_matches_it_explains_and_leaves_unsupported_ones():
+    from methods.corr2distrib.inference import refine_on_matches
+
+    rng = np.random.default_rng(3)
+    K = np.array([[200.0, 0.0, 48.0], [0.0, 200.0, 48.0], [0.0, 0.0, 1.0]])
+    X = rng.uniform(-30, 30, (400, 3))
+    R_true, t_true = rotation_vector_to_matrix(np.array([[0.4, -0.2, 0.3]]))[0], np.array([5.0, -3.0, 500.0])
+    camera = X @ R_true.T + t_true
+    uv = (camera @ K.T)[:, :2] / camera[:, 2:3]
+    uv[:100] = rng.uniform(0, 96, (100, 2))  # a quarter of the matches are outliers
+    near = rotation_vector_to_matrix((np.array([0.4, -0.2, 0.3]) + np.radians([0.5, -0.4, 0.3]))[None])[0]
+    far = rotation_vector_to_matrix(np.array([[2.0, 1.0, -1.0]]))[0]
+    R, t = refine_on_matches(np.stack([near, far]), np.array([t_true + [0.5, -0.5, 3.0], [400.0, 0.0, 500.0]]), uv, X, K,
+                             InferenceParams(ransac_reprojection_error=4.0))
+    angle = np.degrees(np.arccos(np.clip((np.trace(R[0].T @ R_true) - 1) / 2, -1, 1)))
+    assert angle < 0.1 and np.abs(t[0] - t_true).max() < 0.5  # from 0.75° and 3 mm off
+    np.testing.assert_array_equal(R[1], far)  # explains too few matches: as it was
+    # Per pixel only the best-reprojected match counts: a pixel's second, wrong match does not pull.
+    wrong = X + rng.normal(0.0, 4.0, X.shape)  # each pixel also matched to a point ~7 mm off
+    both_uv, both_X = np.concatenate([uv, uv]), np.concatenate([X, wrong])
+    pixel = np.concatenate([np.arange(len(X)), np.arange(len(X))])
+    params = InferenceParams(ransac_reprojection_error=4.0)
+    start = (near[None], (t_true + [0.5, -0.5, 3.0])[None])
+    R_one, t_one = refine_on_matches(*start, both_uv, both_X, K, params, pixel=pixel)
+    R_all, t_all = refine_on_matches(*start, both_uv, both_X, K, params)
+    error_one = np.abs(t_one[0] - t_true).max()
+    assert error_one < 0.5 and error_one < np.abs(t_all[0] - t_true).max()

@@ -65,10 +65,10 @@ def test_registered_by_name_with_checked_parameters(trained, tmp_path):
         f.name for f in fields(InferenceParams)}
     oracle = api.method_parameters(api.method_class("corr2distrib-oracle"))
     assert list(oracle)[:2] == ["oracle", "frame_noise_deg"] and set(parameters) < set(oracle)
-    assert api.sweep_grid(api.method_class("corr2distrib"))["k"] == [3, 4, 5, 6]
+    assert api.sweep_grid(api.method_class("corr2distrib"))["k"] == [2, 3, 4, 5, 6]
     assert api.sweep_grid(api.method_class("corr2distrib-single")) == {}
     assert api.trainable_methods() == ["corr2distrib"]
-    assert api.method_class("corr2distrib").train_presets == ("cpu", "paper")
+    assert api.method_class("corr2distrib").train_presets == ("cpu", "cpu-v1", "paper")
 
 
 def test_point_sets_come_from_the_evaluated_datasets_models(trained, test_split, tmp_path):

@@ -70,3 +70,49 @@ def test_keys_normalise_points_by_the_bounding_sphere():
     torch.testing.assert_close(torch.cat([descriptors, frames], 1), same)
     with pytest.raises(KeyError, match="no key model for object 5"):
         keys(5, torch.zeros(1, 3))
+
+
+def test_object_heads_give_each_crop_its_own_objects_outputs():
+    torch.manual_seed(0)
+    net = QueryNetwork(0.125, 4, "6d", min_channels=16, objects=3).eval()
+    assert net.head.out_channels == 2 + 4 + 6 and net.object_head.out_channels == 3 * (2 + 4 + 6)
+    image = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        # At initialisation the object blocks are zero: every object gets the shared outputs.
+        torch.testing.assert_close(net(image, [0])[1], net(image, [2])[1])
+        net.object_head.weight.normal_()
+        net.object_head.bias.normal_()
+        per_object = [net(image, [i]) for i in range(3)]
+        both = net(image.expand(2, -1, -1, -1), [2, 0])
+        # The same features, object i's block of the 1x1 output layer.
+        assert not torch.allclose(per_object[0][1], per_object[1][1])
+    torch.testing.assert_close(both[1][1], per_object[0][1][0])
+    torch.testing.assert_close(both[1][0], per_object[2][1][0])
+    with pytest.raises(ValueError, match="object index"):
+        net(image)
+    with pytest.raises(ValueError, match="do not fit"):
+        net(image, [3])
+
+
+def test_global_frame_path_adds_one_pooled_orientation_per_crop():
+    torch.manual_seed(0)
+    net = QueryNetwork(0.125, 4, "6d", min_channels=16, objects=2, global_frame=True).eval()
+    image = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        _, _, with_path = net(image, [0, 1])
+        net.global_frame.weight.zero_()
+        net.global_frame.bias.zero_()
+        _, _, without = net(image, [0, 1])
+        net.global_frame.bias[6:].fill_(1.0)  # object 1's channels only
+        _, _, shifted = net(image, [0, 1])
+    assert not torch.allclose(with_path, without)
+    torch.testing.assert_close(shifted[0], without[0])
+    torch.testing.assert_close(shifted[1], without[1] + 1.0)
+
+
+def test_decoder_channels_set_every_decoder_level_and_the_full_resolution_layer():
+    net = QueryNetwork(0.25, 12, "6d", decoder_channels=(96, 64, 48, 32, 24))
+    assert [level[1][0].out_channels for level in net.decoder] == [96, 64, 48, 32]
+    assert net.head.in_channels == 24
+    with pytest.raises(ValueError, match="five widths"):
+        QueryNetwork(0.25, 12, "6d", decoder_channels=(64, 32))

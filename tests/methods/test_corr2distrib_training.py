@@ -170,8 +170,9 @@ def test_frame_smoothness_term_is_the_key_frames_turn_and_leaves_other_runs_alon
     crops = load_crops(out / "crops")
     obj_ids = checkpoint["config"]["obj_ids"]
     surfaces = surface_samples(train_split, obj_ids, count=500)
-    plain = preset_config("cpu", **TINY)
-    smooth = preset_config("cpu", **{**TINY, "frame_smooth_weight": 0.5, "frame_smooth_mm": 3.0})
+    plain = preset_config("cpu", **{**TINY, "frame_smooth_weight": 0.0})
+    smooth = preset_config("cpu", **{**TINY, "frame_smooth_weight": 0.5, "frame_smooth_mm": 3.0,
+                                     "frame_smooth_start": 0.0})
     a, b = make_batch(crops, surfaces, plain, 7), make_batch(crops, surfaces, smooth, 7)
     # The term draws from a generator of its own: the batch is the plain run's, plus the offsets.
     assert a.offsets is None and torch.equal(a.images, b.images)
@@ -194,7 +195,7 @@ def test_frame_smoothness_term_is_the_key_frames_turn_and_leaves_other_runs_alon
 def test_a_run_saved_before_a_field_existed_resumes_with_its_default(trained, train_split, tmp_path):
     out, model = trained
     run = tmp_path / "old"
-    config = preset_config("cpu", **{**TINY, "steps": 3})
+    config = preset_config("cpu", **{**TINY, "steps": 3, "frame_smooth_weight": 0.0})
     train(train_split, run, config, progress=False, max_steps=1, crops_dir=out / "crops")
     checkpoint = load_checkpoint(run / "last.pt")
     for name in ("frame_smooth_weight", "frame_smooth_mm"):  # as a checkpoint written before these fields
@@ -202,7 +203,7 @@ def test_a_run_saved_before_a_field_existed_resumes_with_its_default(trained, tr
     torch.save(checkpoint, run / "last.pt")
     assert load_checkpoint(train(train_split, run, config, progress=False, crops_dir=out / "crops"))["step"] == 3
     with pytest.raises(DataFileError, match="frame_smooth_weight differ"):
-        train(train_split, run, preset_config("cpu", **{**TINY, "steps": 3, "frame_smooth_weight": 1.0}),
+        train(train_split, run, preset_config("cpu", **{**TINY, "steps": 3, "frame_smooth_weight": 0.5}),
               progress=False, crops_dir=out / "crops")
 
 
@@ -288,3 +289,53 @@ def test_a_killed_crop_preparation_resumes_to_the_same_crops(train_split, tmp_pa
     fresh = prepare_crops(train_split, tmp_path / "fresh", CropParams(size=32), progress=False)
     np.testing.assert_array_equal(crops.rgb, fresh.rgb)
     assert not [p for p in folder.iterdir() if p.name.startswith(".")]
+
+
+def test_paper_preset_is_surfembs_optimiser_and_decoder():
+    from methods.corr2distrib.train import learning_rate
+
+    paper = preset_config("paper")
+    assert (paper.crop_size, paper.width, paper.decoder_channels, paper.object_heads) == (
+        224, 1.0, (512, 256, 256, 128, 64), True)
+    assert paper.optimizer == "adam" and paper.schedule == "constant" and paper.warmup_steps == 2000
+    assert learning_rate(paper, 0) == pytest.approx(1e-4 / 2000)
+    assert learning_rate(paper, 1999) == pytest.approx(1e-4)
+    assert learning_rate(paper, 90_000) == pytest.approx(1e-4)
+    assert paper.lr * paper.key_lr_scale == pytest.approx(3e-5)
+    cosine = preset_config("cpu", steps=1000, warmup_steps=100, lr=1.0)
+    assert learning_rate(cosine, 100) == pytest.approx(1.0) and learning_rate(cosine, 999) < 1e-4
+    with pytest.raises(ValueError, match="optimizer"):
+        preset_config("cpu", optimizer="sgd")
+    # --param decoder_channels=512,256,256,128,64 (text) or a JSON list: the same tuple.
+    assert preset_config("cpu", decoder_channels="8,8,8,8,8").decoder_channels == (8,) * 5
+    assert preset_config("cpu", decoder_channels=[8, 8, 8, 8, 8]).decoder_channels == (8,) * 5
+
+
+def test_scheduled_terms_switch_on_at_their_fraction_of_the_run():
+    config = preset_config("cpu", steps=100, frame_smooth_weight=1.0, frame_smooth_start=0.8,
+                           frame_weight=1.0, frame_weight_late=3.0, frame_weight_start=0.5)
+    assert [config.frame_smoothing_on(s) for s in (0, 79, 80, 99)] == [False, False, True, True]
+    assert [config.frame_weight_at(s) for s in (0, 49, 50)] == [1.0, 1.0, 3.0]
+    assert not preset_config("cpu", frame_smooth_weight=0.0).frame_smoothing_on(10**6)
+
+
+def test_a_checkpoint_without_the_object_fields_has_one_shared_head(trained):
+    from methods.corr2distrib.model import build_networks
+
+    _, model = trained
+    config = dict(load_checkpoint(model)["config"])
+    assert config["object_heads"] is True  # the cpu preset's
+    query, _ = build_networks(config)
+    assert query.objects == len(config["obj_ids"]) > 1 and query.object_head is not None
+    for name in ("object_heads", "global_frame", "decoder_channels"):  # as a checkpoint written before them
+        del config[name]
+    query, _ = build_networks(config)
+    assert query.objects == 1 and query.object_head is None and query.global_frame is None
+    # The bundled weights were written before these fields: their state dicts load into the rebuilt networks.
+    from methods.corr2distrib.method import DEFAULT_WEIGHTS
+
+    bundled = load_checkpoint(DEFAULT_WEIGHTS)
+    query, keys = build_networks(bundled["config"])
+    assert query.objects == 1
+    query.load_state_dict(bundled["query"], strict=True)
+    keys.load_state_dict(bundled["keys"], strict=True)
