@@ -114,7 +114,7 @@ train: data
 		--out $(TRAIN_RUN)_smooth --install methods/corr2distrib/weights/synth-cpu.pt
 
 # The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %; 30,000 steps, about
-# three hours on one core), the run that is to replace the bundled weights. It resumes from its last.pt; a
+# four hours on one core: 0.48 s per step measured), the run that is to replace the bundled weights. It resumes from its last.pt; a
 # fresh clone starts from the committed checkpoint of the run so far (TRAIN64_RESUME, copied in only when the
 # run folder has no last.pt), so the run continues where the last sitting stopped.
 TRAIN64_RUN := results/train/corr2distrib_synth_cpu64

@@ -183,7 +183,8 @@ class QueryNetwork(nn.Module):
             raise ValueError(f"this network has {self.objects} object heads: forward needs each crop's object index")
         index = torch.as_tensor(object_index, dtype=torch.long, device=out.device).reshape(-1)
         if len(index) != out.shape[0] or bool(((index < 0) | (index >= self.objects)).any()):
-            raise ValueError(f"object indices {index.tolist()} do not fit {out.shape[0]} crops and {self.objects} heads")
+            raise ValueError(f"object indices {index.tolist()} do not fit {out.shape[0]} crops and "
+                             f"{self.objects} heads")
         blocks = out.reshape(out.shape[0], self.objects, channels, *out.shape[2:])
         return blocks[torch.arange(out.shape[0], device=out.device), index]
 

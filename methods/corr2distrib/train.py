@@ -137,12 +137,12 @@ class TrainConfig:
 
 PRESETS = {
     # 64 px, x0.25 UNet with 32-channel thin levels, per-object output channels, 8 SIRENs of width 128:
-    # ~0.35 s per step of 16 crops on one core (half a 96 px step). Key frames are free for the first
-    # 80 % of the run, then smoothed. (The pooled frame path, global_frame, is off: not better after
-    # 1,200 steps, and with 8 separate object heads it was much worse.)
+    # 0.48 s per step of 16 crops on one core (measured; the review estimated 0.34 s, half a 96 px
+    # step). Key frames are free for the first 80 % of the run, then smoothed. (The pooled frame path,
+    # global_frame, is off: not better after 1,200 steps, and with 8 separate object heads much worse.)
     "cpu": TrainConfig(crop_size=64, object_heads=True, steps=30000, frame_smooth_weight=1.0,
                        frame_smooth_start=0.8),
-    # What the bundled synth-cpu.pt was trained with before (96 px, one shared head); `make train-v1`.
+    # What the bundled synth-cpu.pt was trained with (96 px, one shared head; `make train`).
     "cpu-v1": TrainConfig(preset="cpu-v1"),
     # The paper's configuration as far as it is stated (SurfEmb's code, which Corr2Distrib builds on):
     # 224 px crops, a full-width ResNet18-UNet whose decoder has 512/256/256/128/64 channels, per-object
