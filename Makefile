@@ -114,15 +114,18 @@ train: data
 		--out $(TRAIN_RUN)_smooth --install methods/corr2distrib/weights/synth-cpu.pt
 
 # The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %; 30,000 steps, about
-# four hours on one core: 0.48 s per step measured), the run that is to replace the bundled weights. It resumes from its last.pt; a
-# fresh clone starts from the committed checkpoint of the run so far (TRAIN64_RESUME, copied in only when the
-# run folder has no last.pt), so the run continues where the last sitting stopped.
+# four hours on one core: 0.48 s per step measured), the run that is to replace the bundled weights. Its first
+# 9,000 steps were trained in one sitting (`--preset cpu`, stopped there); their weights are committed
+# (TRAIN64_START, without the optimiser state, under 10 MB). This target continues from them for the other
+# 21,000 steps with a schedule of its own that follows the first run's: lr 4e-3 (the cosine's value at step
+# 9,000), cosine to 0, the smoothness term from step 15,000 of 21,000 (24,000 of 30,000), seed 1 (new batches
+# and crops). Resumable.
 TRAIN64_RUN := results/train/corr2distrib_synth_cpu64
-TRAIN64_RESUME := methods/corr2distrib/weights/synth-cpu64-resume.pt
+TRAIN64_START := methods/corr2distrib/weights/synth-cpu64-step9000.pt
 train-cpu64: data
-	@if [ ! -e $(TRAIN64_RUN)/last.pt ] && [ -e $(TRAIN64_RESUME) ]; then \
-		mkdir -p $(TRAIN64_RUN) && cp $(TRAIN64_RESUME) $(TRAIN64_RUN)/last.pt && echo "resuming from $(TRAIN64_RESUME)"; fi
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu --out $(TRAIN64_RUN)
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
+		--param init=$(TRAIN64_START) --param steps=21000 --param lr=4e-3 --param frame_smooth_start=0.7143 \
+		--param seed=1 --out $(TRAIN64_RUN)_cont
 
 # Real images: the `cpu` preset (64 px, per-object outputs, 30,000 steps) trained on synthetic renders of the T-LESS CAD models of scene 1
 # (objects 2, 25, 29, 30), evaluated with GT crops on the 50 real test images of ../shared under
