@@ -316,6 +316,13 @@ class InferenceResult:
 # --------------------------------------------------------------------------------------------
 
 
+def _log_sum_exp(logits: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """logsumexp per row of logits (c, N) given their maxima best (c, 1); overwrites logits."""
+    logits -= best
+    np.exp(logits, out=logits)
+    return best[:, 0] + np.log(logits.sum(axis=1))
+
+
 def select_correspondences(query: np.ndarray, keys: np.ndarray, tau_corr: float,
                            chunk_pixels: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All (pixel, point) pairs with p(X|x) >= τ_corr · max_Y p(Y|x), p = softmax over the points.
@@ -339,9 +346,7 @@ def select_correspondences(query: np.ndarray, keys: np.ndarray, tau_corr: float,
         row, point = np.nonzero(logits >= best + log_ratio)
         rows.append(row + start)
         points.append(point)
-        logits -= best
-        np.exp(logits, out=logits)
-        normaliser[start:start + len(block)] = best[:, 0] + np.log(logits.sum(axis=1))
+        normaliser[start:start + len(block)] = _log_sum_exp(logits, best)
     if not rows:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), normaliser
     return np.concatenate(rows).astype(np.int64), np.concatenate(points).astype(np.int64), normaliser
@@ -358,10 +363,7 @@ def log_normaliser(query: np.ndarray, keys: np.ndarray, chunk_pixels: int = 128)
         block = query[start:start + chunk_pixels]
         logits = logits_buffer[:len(block)]
         np.matmul(block, keys_t, out=logits)
-        best = logits.max(axis=1, keepdims=True)
-        logits -= best
-        np.exp(logits, out=logits)
-        normaliser[start:start + len(block)] = best[:, 0] + np.log(logits.sum(axis=1))
+        normaliser[start:start + len(block)] = _log_sum_exp(logits, logits.max(axis=1, keepdims=True))
     return normaliser
 
 
@@ -762,27 +764,24 @@ def infer(stage1: Stage1Output, points: PointSet, params: InferenceParams = Infe
     gamma_desc, gamma_mask = score_poses(R, t, stage1, points, params, matches, outside)
     scores = gamma_desc + gamma_mask
     keep = score_filter(scores, params.tau_score)
+    refinement = 0.0
     if params.refine_matches and keep.any():
-        # The poses τ_score keeps, refit on the crop's matches, scored again and filtered again.
-        timing["scoring"] = time.perf_counter() - clock
-        clock = time.perf_counter()
+        # The poses τ_score keeps, refit on the crop's matches, scored again and filtered again (R, t and
+        # the scores are this call's own arrays).
         kept = np.flatnonzero(keep)
-        R, t = R.copy(), t.copy()
+        start = time.perf_counter()
         R[kept], t[kept] = refine_on_matches(R[kept], t[kept], matches.uv, points.points[matches.point], stage1.K,
                                              params, pixel=matches.pixel)
-        timing["refinement"] = time.perf_counter() - clock
-        clock = time.perf_counter()
-        gamma_desc, gamma_mask = gamma_desc.copy(), gamma_mask.copy()
+        refinement = timing["refinement"] = time.perf_counter() - start
         gamma_desc[kept], gamma_mask[kept] = score_poses(R[kept], t[kept], stage1, points, params, matches,
                                                          outside)
         scores = gamma_desc + gamma_mask
         keep = keep & score_filter(np.where(keep, scores, -np.inf), params.tau_score)
-        clock -= timing["scoring"]  # scoring's time: both passes
     counts["poses_before_score"] = int(np.isfinite(scores).sum())
     counts["poses_after_score"] = int(keep.sum())
     kept = np.flatnonzero(keep)
     kept = kept[np.argsort(-scores[kept], kind="stable")]
-    timing["scoring"] = time.perf_counter() - clock
+    timing["scoring"] = time.perf_counter() - clock - refinement  # both scoring passes
     return InferenceResult(R=R[kept], t=t[kept], scores=scores[kept], gamma_desc=gamma_desc[kept],
                            gamma_mask=gamma_mask[kept], timing=timing, counts=counts)
 
