@@ -124,7 +124,7 @@ TRAIN64_RUN := results/train/corr2distrib_synth_cpu64
 TRAIN64_START := methods/corr2distrib/weights/synth-cpu64-step9000.pt
 train-cpu64: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
-		--param init=$(TRAIN64_START) --param steps=21000 --param lr=4e-3 --param frame_smooth_start=0.7143 \
+		--param init=$(TRAIN64_START) --param steps=7000 --param lr=4e-3 --param frame_smooth_start=0.5429 \
 		--param seed=1 --out $(TRAIN64_RUN)_cont
 
 # Real images: the `cpu` preset (64 px, per-object outputs, 30,000 steps) trained on synthetic renders of the T-LESS CAD models of scene 1

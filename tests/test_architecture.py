@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Low to high. A module may import modules of its own layer or of lower ones only.
 LAYERS = (
-    ("base", ("bopdist_eval._version", "bopdist_eval.io")),
+    ("base", ("bopdist_eval._version", "bopdist_eval.io", "bopdist_eval.arrays")),
     ("geometry", ("bopdist_eval.geometry",)),
     ("data", ("bopdist_eval.data",)),
     ("api", ("bopdist_eval.api",)),

@@ -51,6 +51,25 @@ def greedy_match(errors: np.ndarray, valid: np.ndarray, threshold: float) -> np.
     return matched
 
 
+def matched_counts(errors: np.ndarray, valid: np.ndarray, thresholds) -> np.ndarray:
+    """How many valid GTs :func:`greedy_match` matches at each threshold: (T,) int64.
+
+    errors (E, G), valid (G,) bool, thresholds (T,). With one estimate or one valid GT the greedy
+    matching is a comparison (the estimate takes its nearest valid GT below θ; the GT is matched if
+    any estimate is below θ), done for all thresholds at once; otherwise :func:`greedy_match` per
+    threshold."""
+    thresholds = np.asarray(thresholds, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    columns = np.flatnonzero(valid)
+    if errors.shape[0] == 0 or len(columns) == 0:
+        return np.zeros(len(thresholds), dtype=np.int64)
+    if errors.shape[0] == 1 or len(columns) == 1:
+        nearest = errors[:, columns].min()
+        return (nearest < thresholds).astype(np.int64)
+    return np.array([int(((greedy_match(errors, valid, threshold) >= 0) & valid).sum()) for threshold in thresholds],
+                    dtype=np.int64)
+
+
 def recall(true_positives: int, targets: int) -> float:
     """Recall with the reference's convention 0 for no targets."""
     return 0.0 if targets == 0 else true_positives / float(targets)

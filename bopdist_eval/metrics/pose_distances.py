@@ -109,13 +109,17 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def _image_coordinates(R, t, points_T, K):
-    """Pixels and depths of points under poses: R (K, 3, 3), t (K, 3), points_T (3, P).
+    """Pixels and depths of points under poses: R (K, 3, 3), t (K, 3), points_T (3, P), K (3, 3)
+    or one camera per pose (K, 3, 3).
 
     K's last row is (0, 0, 1) in BOP, so the third homogeneous coordinate K (R x + t) is the
     depth. Returns (uv (K, 2, P), depth (K, P)).
     """
     homogeneous = np.matmul(np.matmul(K, R), points_T)
-    homogeneous += (t @ K.T)[:, :, None]
+    if K.ndim == 2:
+        homogeneous += (t @ K.T)[:, :, None]
+    else:
+        homogeneous += np.matmul(K, t[:, :, None])
     depth = homogeneous[:, 2]
     return homogeneous[:, :2] / depth[:, None, :], depth
 
@@ -124,7 +128,7 @@ def max_projective_distance(R_a, t_a, R_b, t_b, points, K) -> np.ndarray:
     """MPD: max_x ||pi_K(R_a x + t_a) - pi_K(R_b x + t_b)|| (pixels).
 
     R_a, R_b: (K, 3, 3); t_a, t_b: (K, 3); points: (P, 3) (all model points: MPD is not
-    convex in x); K: (3, 3). Returns (K,). A pair whose projections float64 cannot compute (a
+    convex in x); K: (3, 3), or one camera per pair (K, 3, 3). Returns (K,). A pair whose projections float64 cannot compute (a
     point at depth 0, an overflow from an absurd t: NaN) is infinitely far (inf), never NaN.
     """
     R_a, t_a, R_b, t_b = (np.asarray(a, dtype=np.float64) for a in (R_a, t_a, R_b, t_b))
@@ -133,8 +137,9 @@ def max_projective_distance(R_a, t_a, R_b, t_b, points, K) -> np.ndarray:
     out = np.empty(len(R_a))
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for chunk in _chunks(len(R_a), 2 * len(points_T[0])):
-            image_a, _ = _image_coordinates(R_a[chunk], t_a[chunk], points_T, K)
-            image_b, _ = _image_coordinates(R_b[chunk], t_b[chunk], points_T, K)
+            camera = K if K.ndim == 2 else K[chunk]
+            image_a, _ = _image_coordinates(R_a[chunk], t_a[chunk], points_T, camera)
+            image_b, _ = _image_coordinates(R_b[chunk], t_b[chunk], points_T, camera)
             image_a -= image_b
             np.square(image_a, out=image_a)
             out[chunk] = np.sqrt(image_a.sum(axis=1).max(axis=1))
@@ -519,6 +524,82 @@ class PoseDistance:
         rows, cols = np.nonzero(candidates)
         E[rows, cols] = self.exact(a, b, rows, cols)
         return E, PairCounts(bounded=bound.size, exact=exact + len(rows))
+
+
+# Pairs per block of the probe bounds of :func:`pair_minima` ((block, 3, Q) float64 temporaries).
+_PAIR_BLOCK = 16384
+
+
+def _probe_points_under(metric: str, probe_T: np.ndarray, poses: PoseSet, K: np.ndarray | None) -> np.ndarray:
+    """Probe points under each pose: camera coordinates (N, 3, Q) (msd) or pixels (N, 2, Q) (mpd, K (N, 3, 3))."""
+    if metric == "msd":
+        return np.matmul(poses.R, probe_T) + poses.t[:, :, None]
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # depth 0, absurd t
+        return _image_coordinates(poses.R, poses.t, probe_T, K)[0]
+
+
+def pair_minima(metric: str, geometry: ModelGeometry, a: PoseSet, b: PoseSet, rows: np.ndarray, cols: np.ndarray,
+                segments: np.ndarray, count: int, cutoff: float, K_a: np.ndarray | None = None,
+                K_b: np.ndarray | None = None) -> tuple[np.ndarray, PairCounts]:
+    """The minimum distance of each segment of a list of pose pairs, exact where it is below ``cutoff``.
+
+    Pairs (a[rows[k]], b[cols[k]]) labelled segments[k] in [0, count). Returns (minima (count,),
+    PairCounts): minima[s] is the exact minimum of segment s's distances whenever that minimum is
+    below ``cutoff`` (otherwise a value >= cutoff, or inf); inf for a segment without pairs. The
+    pruning of :meth:`PoseDistance.pruned_matrix` (probe lower bounds for every pair; each
+    segment's smallest-bound pair exactly; then every pair whose bound is below that value), for
+    many small pose sets at once, e.g. every (image, object) of a results file in one pass per
+    stage instead of one call each. The probe bounds are the distance over the probe points in
+    float64, less a relative allowance of ``_FLOAT64_ALLOWANCE`` of the coordinates' magnitude
+    (the exact evaluation orders its float64 operations differently). metric "msd" (mm, over the
+    hull vertices) or "mpd" (pixels, over all points): K_a (len(a), 3, 3) and K_b (len(b), 3, 3),
+    each pose's camera (a pair's two poses must share one; the pair uses K_a's).
+    """
+    if metric not in ("msd", "mpd"):
+        raise ValueError(f"unknown pose distance {metric!r}: expected 'msd' or 'mpd'")
+    if metric == "mpd" and (K_a is None or K_b is None):
+        raise ValueError("MPD needs the camera matrix of every pose (K_a, K_b)")
+    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    segments = np.asarray(segments, dtype=np.int64)
+    minima = np.full(count, np.inf)
+    if len(rows) == 0:
+        return minima, PairCounts()
+    probe_T = np.ascontiguousarray(geometry.probe.T)
+    coords_a = _probe_points_under(metric, probe_T, a, K_a)
+    coords_b = _probe_points_under(metric, probe_T, b, K_b)
+    with np.errstate(invalid="ignore"):
+        magnitude_a = _FLOAT64_ALLOWANCE * np.abs(coords_a).max(axis=(1, 2), initial=0.0)
+        magnitude_b = _FLOAT64_ALLOWANCE * np.abs(coords_b).max(axis=(1, 2), initial=0.0)
+    bound = np.empty(len(rows))
+    with np.errstate(over="ignore", invalid="ignore"):
+        for start in range(0, len(rows), _PAIR_BLOCK):
+            block = slice(start, start + _PAIR_BLOCK)
+            offsets = coords_a[rows[block]] - coords_b[cols[block]]
+            np.square(offsets, out=offsets)
+            bound[block] = np.sqrt(offsets.sum(axis=1).max(axis=1))
+        bound = bound * (1 - _FLOAT64_ALLOWANCE) - magnitude_a[rows] - magnitude_b[cols]
+    bound = np.fmax(bound, 0.0)  # NaN (inf - inf: a point at depth 0) is no bound: 0
+
+    def exact(pairs: np.ndarray) -> np.ndarray:
+        r, c = rows[pairs], cols[pairs]
+        if metric == "msd":
+            return max_surface_distance(a.R[r], a.t[r], b.R[c], b.t[c], geometry.hull)
+        return max_projective_distance(a.R[r], a.t[r], b.R[c], b.t[c], geometry.points, K_a[r])
+
+    alive = np.flatnonzero(bound < cutoff * (1 + _MARGIN))
+    if len(alive) == 0:
+        return minima, PairCounts(bounded=len(rows))
+    # Round 1: each segment's alive pair with the smallest bound (the first such pair on ties).
+    order = alive[np.lexsort((bound[alive], segments[alive]))]
+    first = order[np.concatenate([[True], segments[order][1:] != segments[order][:-1]])]
+    minima[segments[first]] = exact(first)
+    # Round 2: every other alive pair whose bound is below its segment's value so far.
+    evaluated = np.zeros(len(rows), dtype=bool)
+    evaluated[first] = True
+    second = alive[~evaluated[alive] & (bound[alive] < minima[segments[alive]] * (1 + _MARGIN))]
+    if len(second):
+        np.minimum.at(minima, segments[second], exact(second))
+    return minima, PairCounts(bounded=len(rows), exact=len(first) + len(second))
 
 
 def threshold_bins(normalised: np.ndarray, thresholds: np.ndarray) -> np.ndarray:

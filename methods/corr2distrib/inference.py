@@ -25,7 +25,9 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+import torch
 
+from bopdist_eval.arrays import nonzero_2d
 from bopdist_eval.geometry.rotations import rotation_vector_to_matrix
 from bopdist_eval.geometry.so3_grid import rotation_to_cell
 
@@ -317,9 +319,13 @@ class InferenceResult:
 
 
 def _log_sum_exp(logits: np.ndarray, best: np.ndarray) -> np.ndarray:
-    """logsumexp per row of logits (c, N) given their maxima best (c, 1); overwrites logits."""
+    """logsumexp per row of logits (c, N) given their maxima best (c, 1); overwrites logits.
+
+    The exponentials are torch's (in place on the same memory): its vectorised float32 exp takes
+    1.1 ns per element on one core here, numpy's 2.6 ns, and stages 2 and 6 spend most of their
+    time in them (bench/bench_corr2distrib.py)."""
     logits -= best
-    np.exp(logits, out=logits)
+    torch.exp(torch.from_numpy(logits), out=torch.from_numpy(logits))
     return best[:, 0] + np.log(logits.sum(axis=1))
 
 
@@ -343,7 +349,7 @@ def select_correspondences(query: np.ndarray, keys: np.ndarray, tau_corr: float,
         logits = logits_buffer[:len(block)]
         np.matmul(block, keys_t, out=logits)  # (c, N)
         best = logits.max(axis=1, keepdims=True)
-        row, point = np.nonzero(logits >= best + log_ratio)
+        row, point = nonzero_2d(logits >= best + log_ratio)
         rows.append(row + start)
         points.append(point)
         normaliser[start:start + len(block)] = _log_sum_exp(logits, best)
@@ -521,16 +527,26 @@ def refine_on_matches(R: np.ndarray, t: np.ndarray, uv: np.ndarray, model_points
     R_out, t_out = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
     X = np.ascontiguousarray(model_points, dtype=np.float64)
     uv = np.ascontiguousarray(uv, dtype=np.float64)
+    # Coordinates as rows (3, C) and (2, C): the projection is one (3, 3) @ (3, C) product and the
+    # reprojection error runs over contiguous rows, 4x faster than (C, 3) arrays here.
+    X_rows, u_observed, v_observed = np.ascontiguousarray(X.T), uv[:, 0].copy(), uv[:, 1].copy()
     limit = params.ransac_reprojection_error ** 2
     for i in range(len(R_out)):
         rvec, tvec = cv2.Rodrigues(R_out[i])[0], t_out[i].reshape(3, 1).copy()
         refit = False
         for _ in range(rounds):
-            camera = X @ cv2.Rodrigues(rvec)[0].T + tvec.reshape(3)
-            depth = camera[:, 2]
+            homogeneous = (K @ cv2.Rodrigues(rvec)[0]) @ X_rows
+            homogeneous += K @ tvec
+            depth = homogeneous[2]
             with np.errstate(divide="ignore", invalid="ignore"):
-                projected = (camera @ K.T)[:, :2] / depth[:, None]
-            error = ((projected - uv) ** 2).sum(axis=1)
+                inverse_depth = 1.0 / depth
+                error = homogeneous[0] * inverse_depth
+                error -= u_observed
+                error *= error
+                dv = homogeneous[1] * inverse_depth
+                dv -= v_observed
+                dv *= dv
+                error += dv  # squared pixel distance
             inliers = np.flatnonzero((depth > 0) & (error < limit))
             if pixel is not None and len(inliers):
                 order = inliers[np.lexsort((error[inliers], pixel[inliers]))]
@@ -586,45 +602,38 @@ def visible_projections(model_points: np.ndarray, R: np.ndarray, t: np.ndarray, 
         v = homogeneous[:, 1] * inverse_depth
         # The nearest pixel centre round(u) is inside iff -0.5 <= u < width - 0.5 (NaN fails).
         inside = (depth > 0) & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
-    pose, point = np.nonzero(inside)
+    # The inside entries as flat indices into (P, N): one 1-D gather each, poses and points only
+    # for the visible ones at the end.
+    flat = np.flatnonzero(inside)
+    if len(flat) == 0:
+        return flat, flat, np.zeros(0, np.int64)
     # u + 0.5 >= 0 inside, so truncation is the floor; int32 halves the index traffic.
-    column = (u[pose, point] + np.float32(0.5)).astype(np.int32)
-    row = (v[pose, point] + np.float32(0.5)).astype(np.int32)
-    depth = depth[pose, point]
-    if len(pose) == 0:
-        return pose, point, np.zeros(0, np.int64)
-    # Z-buffer over (pose, pixel) slots, restricted to the box the projections cover.
+    column = (u.reshape(-1)[flat] + np.float32(0.5)).astype(np.int32)
+    row = (v.reshape(-1)[flat] + np.float32(0.5)).astype(np.int32)
+    depth = depth.reshape(-1)[flat]
+    pose = (flat // count).astype(np.int32)
+    # Z-buffer over (pose, pixel) slots, restricted to the box the projections cover, each pose's box
+    # with r rows of +inf above and below so that one 2-D erosion over all poses stacked cannot mix them.
     r = int(splat_radius)
     top, left = int(row.min()), int(column.min())
-    box_height, box_width = int(row.max()) - top + 1, int(column.max()) - left + 1
+    box_height, box_width = int(row.max()) - top + 1 + 2 * r, int(column.max()) - left + 1
     index_type = np.int32 if poses * box_height * box_width < 2 ** 31 else np.int64
     slot = pose.astype(index_type) * (box_height * box_width)
-    slot += (row - top) * box_width
+    slot += (row - (top - r)) * box_width
     slot += column - left
     nearest = np.full(poses * box_height * box_width, np.inf, dtype=np.float32)
     np.minimum.at(nearest, slot, depth)
-    if r > 0:
-        nearest = _min_filter(nearest.reshape(poses, box_height, box_width), r).reshape(-1)
+    if r > 0:  # the minimum over each pixel's (2r + 1)^2 window (outside the box: +inf)
+        nearest = cv2.erode(nearest.reshape(poses * box_height, box_width), np.ones((2 * r + 1, 2 * r + 1), np.uint8),
+                            borderType=cv2.BORDER_CONSTANT, borderValue=np.inf).reshape(-1)
     if np.ndim(depth_tolerance) == 0:
         visible = depth <= nearest[slot] + np.float32(depth_tolerance)
     else:
         visible = depth <= nearest[slot] + np.asarray(depth_tolerance, dtype=np.float32)[pose]
+    flat = flat[visible]
+    pose = flat // count
     pixel = row[visible].astype(np.int64) * width + column[visible]
-    return pose[visible], point[visible], pixel
-
-
-def _min_filter(depth: np.ndarray, radius: int) -> np.ndarray:
-    """Minimum over the (2r + 1)^2 window of each pixel: depth (P, H, W) -> (P, H, W), separable
-    (outside the array counts as +inf)."""
-    padded = np.pad(depth, [(0, 0), (radius, radius), (radius, radius)], constant_values=np.inf)
-    height, width = depth.shape[1:]
-    rows = padded[:, :height].copy()
-    for shift in range(1, 2 * radius + 1):
-        np.minimum(rows, padded[:, shift:shift + height], out=rows)
-    out = rows[:, :, :width].copy()
-    for shift in range(1, 2 * radius + 1):
-        np.minimum(out, rows[:, :, shift:shift + width], out=out)
-    return out
+    return pose, flat - pose * count, pixel
 
 
 def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: PointSet,
@@ -648,7 +657,7 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
     count = len(points)
     row_of_pixel = np.full(height * width, -1, dtype=np.int64)
     row_of_pixel[matches.mask_pixel] = np.arange(len(matches.mask_pixel))
-    descriptors = stage1.descriptors.reshape(height * width, -1)
+    descriptors = stage1.descriptors.reshape(height * width, -1).astype(np.float32)  # float16 in the cache
     if params.score_mask == "amodal" and stage1.amodal is None:
         raise ValueError("score_mask='amodal' needs the stage-1 amodal mask")
     mask = (stage1.amodal if params.score_mask == "amodal" else stage1.mask).reshape(-1)
@@ -667,14 +676,14 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
         row = row_of_pixel[pixel]
         known = row >= 0
         log_likelihood = np.full(len(pixel), -np.log(count), dtype=np.float32)
-        logit = np.einsum("ve,ve->v", descriptors[pixel[known]].astype(np.float32), points.keys[point[known]])
+        logit = np.einsum("ve,ve->v", descriptors[pixel[known]], points.keys[point[known]])
         log_likelihood[known] = logit - matches.log_normaliser[row[known]]
         if params.score_descriptors_outside_mask and not known.all():
             other_pixel, other_point = pixel[~known], point[~known]
             missing = np.unique(other_pixel[np.isnan(outside_normaliser[other_pixel])])
             if len(missing):
                 outside_normaliser[missing] = log_normaliser(descriptors[missing], points.keys, params.chunk_pixels)
-            logit = np.einsum("ve,ve->v", descriptors[other_pixel].astype(np.float32), points.keys[other_point])
+            logit = np.einsum("ve,ve->v", descriptors[other_pixel], points.keys[other_point])
             log_likelihood[~known] = logit - outside_normaliser[other_pixel]
         visible = np.bincount(pose, minlength=stop - start)
         seen = visible > 0

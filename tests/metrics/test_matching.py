@@ -1,6 +1,6 @@
 import numpy as np
 
-from bopdist_eval.metrics.matching import MSPD_THRESHOLDS, MSSD_THRESHOLDS, greedy_match, select_valid_gts
+from bopdist_eval.metrics.matching import MSPD_THRESHOLDS, MSSD_THRESHOLDS, greedy_match, matched_counts, select_valid_gts
 
 
 def test_thresholds_are_the_reference_floats():
@@ -25,3 +25,16 @@ def test_valid_gts_are_the_most_visible_per_target():
     valid = select_valid_gts(visib, objs, {1: 2, 2: 1})
     assert valid.tolist() == [False, True, True, True, False]
     assert select_valid_gts(visib, objs, {1: 3}, visib_gt_min=0.3).tolist() == [False, True, True, False, False]
+
+
+def test_matched_counts_equal_greedy_matching_per_threshold():
+    rng = np.random.default_rng(3)
+    thresholds = np.array(MSSD_THRESHOLDS)
+    for shape in [(1, 1), (1, 4), (5, 1), (3, 3), (6, 4), (0, 3), (2, 0)]:
+        for _ in range(20):
+            errors = rng.random(shape) * 0.6
+            errors[rng.random(shape) < 0.2] = np.inf
+            valid = rng.random(shape[1]) < 0.7
+            expected = [int(((greedy_match(errors, valid, th) >= 0) & valid).sum()) if shape[1] else 0
+                        for th in thresholds]
+            np.testing.assert_array_equal(matched_counts(errors, valid, thresholds), expected)

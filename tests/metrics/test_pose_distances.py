@@ -4,7 +4,7 @@ import pytest
 from bopdist_eval.geometry.model_geometry import ModelGeometry
 from bopdist_eval.geometry.rotations import random_rotations, rotation_vector_to_matrix
 from bopdist_eval.metrics.pose_distances import (NearestBins, PairCounts, PoseDistance, PoseSet, VertexProjections,
-                                                 max_projective_distance, max_surface_distance,
+                                                 max_projective_distance, max_surface_distance, pair_minima,
                                                  projective_distance_bounds, threshold_bins)
 
 K = np.array([[1075.0, 0.0, 360.0], [0.0, 1073.0, 270.0], [0.0, 0.0, 1.0]])
@@ -88,6 +88,37 @@ def test_pruned_minima_equal_the_unpruned_ones(cloud, metric):
     below = col_true < cutoff
     np.testing.assert_array_equal(col_got[below], col_true[below])
     assert np.all(col_got[~below] >= cutoff)
+
+
+@pytest.mark.parametrize("metric", ["msd", "mpd"])
+def test_pair_minima_equal_the_exact_minima_per_segment(cloud, metric):
+    """Many small (estimates x GT poses) problems at once, each with its own camera: every segment's
+    minimum below the cutoff is the exact one (the unpruned distance of its pairs), the others are
+    >= cutoff; an absurd pose (t ~ 1e200) is just far, and an empty segment is inf."""
+    rng = np.random.default_rng(7)
+    a, b = random_poses(rng, 30, spread=0.6), random_poses(rng, 45, spread=0.6)
+    a.t[3] = [1e200, 0.0, 1e200]
+    cameras = np.stack([K * [[1 + 0.05 * i], [1 - 0.03 * i], [1]] for i in range(5)])  # one per "image"
+    image_of_a, image_of_b = rng.integers(0, 5, len(a)), rng.integers(0, 5, len(b))
+    rows, cols = np.nonzero(image_of_a[:, None] == image_of_b[None, :])
+    groups = rng.integers(0, 3, len(b))
+    segments = rows * 3 + groups[cols]
+    count = len(a) * 3 + 1  # the last segment has no pair
+    K_a, K_b = cameras[image_of_a], cameras[image_of_b]
+    exact = (max_surface_distance(a.R[rows], a.t[rows], b.R[cols], b.t[cols], cloud.hull) if metric == "msd"
+             else max_projective_distance(a.R[rows], a.t[rows], b.R[cols], b.t[cols], cloud.points, K_a[rows]))
+    true_min = np.full(count, np.inf)
+    np.minimum.at(true_min, segments, exact)
+    cutoff = float(np.quantile(exact, 0.3))
+    got, pairs = pair_minima(metric, cloud, a, b, rows, cols, segments, count, cutoff, K_a, K_b)
+    below = true_min < cutoff
+    assert 10 < below.sum() < count - 10
+    np.testing.assert_array_equal(got[below], true_min[below])
+    assert np.all(got[~below] >= cutoff) and np.isinf(got[-1])
+    assert pairs.bounded == len(rows) and below.sum() <= pairs.exact < len(rows)
+    if metric == "mpd":  # MPD without the cameras is refused
+        with pytest.raises(ValueError, match="camera"):
+            pair_minima(metric, cloud, a, b, rows, cols, segments, count, cutoff)
 
 
 def test_pruning_skips_far_pairs(cloud):
