@@ -1,4 +1,4 @@
-"""bopdist-eval: evaluation of 6D object pose distributions (BOP'19 and BOP-Distrib protocols).
+"""bopdist-eval: evaluation of 6D object pose distributions (BOP'19, BOP'24 and BOP-Distrib protocols).
 
 Python API (the ``bopdist`` command is a thin layer over it)::
 
@@ -18,6 +18,7 @@ _API = {
     "bopdist_eval.data.datasets": ("BopDataset", "DatasetParams", "GTInstance", "Target"),
     "bopdist_eval.data.results": ("LoadIssue", "PoseResults", "ResultsFileError", "read_results", "write_results"),
     "bopdist_eval.evaluate.bop19": ("Bop19Params", "Bop19Score", "score_bop19"),
+    "bopdist_eval.evaluate.bop24": ("Bop24Params", "Bop24Score", "score_bop24"),
     "bopdist_eval.evaluate.distribution": ("DistributionParams", "DistributionScore", "score_distribution"),
     "bopdist_eval.gt": ("GlobalSymmetryGT", "GTSource", "IdentityGT"),
     "bopdist_eval.evaluate.runner": ("leaderboard", "score_files"),

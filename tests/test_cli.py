@@ -467,8 +467,9 @@ def test_quiet_folder_run_prints_the_leaderboard_only(tmp_path, capsys):
 
 def test_old_spellings_still_work_with_a_warning(tmp_path, capsys):
     submission = _kit_submission(tmp_path)
+    # --protocol bop19 is a protocol now; given explicitly it still means the bop GT, without a warning.
     assert _kit_score(tmp_path, submission, "--protocol", "bop19", "--out", tmp_path / "old.json") == 0
-    assert capsys.readouterr().err.strip() == "bopdist: warning: --protocol bop19 is deprecated: use --gt bop"
+    assert capsys.readouterr().err.strip() == ""
     assert _kit_score(tmp_path, submission, "--gt", "bop", "--out", tmp_path / "new.json") == 0
     old, new = (json.loads((tmp_path / name).read_text()) for name in ("old.json", "new.json"))
     assert old["gt"] == new["gt"] == "bop" and old["mssd"] == new["mssd"]
@@ -581,3 +582,55 @@ def test_annotate_without_candidates_names_the_command_that_writes_them(tmp_path
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"`bopdist symmetries --dataset lmo --bop-path {tmp_path / 'bop'}`" in err[0]
     assert "bopdist_eval." not in err[0]
+
+
+# -- BOP'24 6D detection (--protocol bop24) -----------------------------------------------------------
+
+def test_score_bop24_writes_the_reference_keys_the_leaderboard_and_the_figures(tmp_path, capsys):
+    require_shared()
+    reference = json.loads((SHARED_DATA / "reference" / "bop24_mssd_mspd_nosym_cad.json").read_text())
+    names = ["zteppf_tless-test", "gdrnpppbrrealrgbdmmodel_tless-test"]
+    out = tmp_path / "board"
+    assert main(["score", *(str(SLICE_RESULTS / f"{name}.csv") for name in names), *bop("--protocol", "bop24"),
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "leaderboard:" in printed
+    assert max(len(line) for line in printed.splitlines() if not line.startswith("wrote ")) <= 100
+    board = pd.read_csv(out / "leaderboard.csv")
+    assert list(board["method"]) == ["gdrnpppbrrealrgbdmmodel_tless-test", "zteppf_tless-test"]  # by bop24_mAP
+    keys = ["bop24_mAP", "bop24_mAP_mssd", "bop24_mAP_mspd", "bop24_mAP_mssd_mm", "bop24_average_time_per_image",
+            "bop25_mAP", "bop25_mAP_mm"]
+    for row in board.itertuples():
+        written = json.loads((out / f"{row.method}.json").read_text())
+        for key in keys:
+            assert abs(getattr(row, key) - reference[row.method][key]) <= 1e-9, (row.method, key)
+            assert written[key] == getattr(row, key)
+        assert set(written["mssd"]["obj_APs"]) == {"2", "25", "29", "30"}
+        assert (out / f"{row.method}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        table = pd.read_csv(out / f"{row.method}.csv")
+        assert set(table["metric"]) == {"MSSD", "MSSD_mm", "MSPD"} and len(table) == 3 * 4 * 10
+    manifest = json.loads((out / ".bopdist-outputs.json").read_text())
+    assert manifest["complete"] and f"{names[0]}.png" in manifest["files"]
+
+
+def test_score_bop24_one_file_and_its_refusals(tmp_path, capsys):
+    submission = _kit_submission(tmp_path)
+    # The kit's dataset has BOP'19 targets only: name them (their images are the BOP'24 targets).
+    args = ["--protocol", "bop24", "--targets", "test_targets_bop19.json"]
+    assert _kit_score(tmp_path, submission, *args, "--per-object", "--out", tmp_path / "one.json") == 0
+    printed = capsys.readouterr().out
+    assert "bop24_mAP 1.0000" in printed and "AP_MSSD" in printed
+    assert max(len(line) for line in printed.splitlines() if not line.startswith("wrote ")) <= 100
+    assert json.loads((tmp_path / "one.json").read_text())["bop24_mAP"] == 1.0  # the GT as a submission
+    assert (tmp_path / "one.csv").exists() and (tmp_path / "one.png").exists()
+    assert _kit_score(tmp_path, submission, *args, "--out", tmp_path / "one.json") == 0  # its own outputs: replaced
+    capsys.readouterr()
+    for extra, message in ((["--gt", "bop-distrib"], "--protocol bop24 scores under the bop GT (global symmetries) "
+                                                     "only, not --gt bop-distrib"),
+                           (["--compare"], "--protocol bop24 scores under the bop GT only")):
+        assert _kit_score(tmp_path, submission, *args, *extra) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("bopdist: error: ") and message in err[0]
+    # Without --targets the protocol reads test_targets_bop24.json, absent here: one line, exit 2.
+    assert _kit_score(tmp_path, submission, "--protocol", "bop24") == 2
+    assert capsys.readouterr().err.strip().endswith("test_targets_bop24.json: file not found")

@@ -1,6 +1,7 @@
-"""``bopdist score`` (BOP'19 single-pose scores) and ``bopdist score-distrib`` (distribution
-precision/recall): each results file against the dataset its name METHOD_DATASET-SPLIT.csv names,
-under the GT that ``--gt`` picks, or both GTs side by side (``--compare``)."""
+"""``bopdist score`` (BOP'19 single-pose scores, or BOP'24 6D-detection mAP with ``--protocol bop24``)
+and ``bopdist score-distrib`` (distribution precision/recall): each results file against the dataset
+its name METHOD_DATASET-SPLIT.csv names, under the GT that ``--gt`` picks, or both GTs side by side
+(``--compare``)."""
 
 from __future__ import annotations
 
@@ -16,8 +17,16 @@ from bopdist_eval.evaluate.runner import (ResultName, compare_gt_sources, leader
                                           write_outputs)
 from bopdist_eval.gt import DistribGT, GlobalSymmetryGT, default_gt_source, models_info_with_found_symmetries
 
-#: The old spellings, still accepted with a warning line: --protocol bop19|bopdistrib, --gt bopdistrib.
+#: The old spellings, still accepted with a warning line: --protocol bopdistrib, --gt bopdistrib.
 _LEGACY_COMPARE = "bopdistrib"
+#: The protocols of ``bopdist score --protocol`` (the first is the default).
+PROTOCOLS = ("bop19", "bop24")
+#: The printed leaderboard's short names of the BOP'24 columns.
+_BOP24_SHORT = {"bop24_mAP_mssd": "MSSD", "bop24_mAP_mspd": "MSPD", "bop24_mAP_mssd_mm": "MSSD_mm",
+                "bop24_average_time_per_image": "time_s", "skipped_rows": "skipped"}
+#: The targets file each protocol reads when --targets is not given.
+DEFAULT_TARGETS = {"bop19": "test_targets_bop19.json", "bop24": "test_targets_bop24.json",
+                   "distribution": "test_targets_bop19.json"}
 
 #: --out suffixes that name a file, not a folder (score writes OUT.json + OUT.csv, or a folder).
 _FILE_SUFFIXES = {".csv", ".tsv", ".txt", ".md", ".html", ".yaml", ".yml", ".toml", ".xlsx", ".xls", ".pdf",
@@ -26,11 +35,25 @@ _OUT_HINT = "give OUT.json for one file, or a folder"
 
 
 def add_parser(commands) -> None:
-    score = commands.add_parser("score", help="BOP'19 single-pose scores (MSSD/MSPD recall, AR)",
-                                description="Score BOP19 results files under the BOP'19 protocol.")
+    score = commands.add_parser("score", help="BOP'19 single-pose scores (MSSD/MSPD recall, AR) or BOP'24 "
+                                              "6D-detection mAP (--protocol bop24)",
+                                description="Score BOP19 results files under the BOP'19 protocol (recall per "
+                                            "threshold, AR) or, with --protocol bop24, the BOP'24 6D-detection "
+                                            "protocol (AP per object and threshold, bop24_mAP), as the reference "
+                                            "BOP toolkit's eval_bop19_pose.py / eval_bop24_pose.py score them.")
     _results_arguments(score)
-    score.add_argument("--protocol", default=None, choices=["bop19", _LEGACY_COMPARE], help=argparse.SUPPRESS)
-    score.add_argument("--per-object", action="store_true", help="also print the per-object recalls")
+    score.add_argument("--protocol", default=None, choices=[*PROTOCOLS, _LEGACY_COMPARE],
+                       metavar="{" + ",".join(PROTOCOLS) + "}",
+                       help="bop19: single-pose recalls and AR per MSSD/MSPD threshold (targets: "
+                            "test_targets_bop19.json); bop24: 6D detection, every estimate of a target image "
+                            "(at most 100 per image) matched to the GT instances of its object, instances less than "
+                            "10%% visible ignored, AP per object with COCO's 101-point interpolation, mAP for MSSD, "
+                            "MSSD in mm and MSPD, bop24_mAP (targets: test_targets_bop24.json); with --out, a PNG of "
+                            "the per-object precision/recall curves beside each JSON. Given explicitly, the "
+                            "protocol's GT is bop unless --gt says otherwise (bop24: bop only) (default: bop19, "
+                            "under --gt's GT)")
+    score.add_argument("--per-object", action="store_true",
+                       help="also print the per-object recalls (bop24: the per-object APs)")
     score.set_defaults(run=run, protocol_name="bop19")
 
     distrib = commands.add_parser("score-distrib", help="distribution precision/recall (MPD/MSD)",
@@ -52,8 +75,9 @@ def _results_arguments(parser: argparse.ArgumentParser) -> None:
                         help="dataset name (default: from the file name METHOD_DATASET-SPLIT.csv, else tless)")
     parser.add_argument("--split", default=None, help="split (default: from the file name, else test)")
     add_location_arguments(parser)
-    parser.add_argument("--targets", default="test_targets_bop19.json",
-                        help="targets file, relative to the dataset folder or absolute (default: %(default)s)")
+    parser.add_argument("--targets", default=None,
+                        help="targets file, relative to the dataset folder or absolute (default: "
+                             "test_targets_bop19.json; with --protocol bop24: test_targets_bop24.json)")
     add_strict_arguments(parser)
     add_gt_argument(parser, legacy=(_LEGACY_COMPARE,))
     parser.add_argument("--compare", action="store_true",
@@ -69,8 +93,9 @@ def _results_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the bop GT from the global symmetries found by `bopdist symmetries` (for models_info "
                              "without symmetry annotations) instead of models_info's (default: models_info's)")
     parser.add_argument("--out", default=None, type=Path,
-                        help="OUT.json for one file (its per-object table goes to OUT.csv beside it); a folder for "
-                             "several (<name>.json and <name>.csv each, leaderboard.csv written last, and "
+                        help="OUT.json for one file (its per-object table goes to OUT.csv beside it, and with "
+                             "--protocol bop24 its precision/recall curves to OUT.png); a folder for "
+                             "several (<name>.json and <name>.csv (and .png) each, leaderboard.csv written last, and "
                              ".bopdist-outputs.json listing them, 'complete': false while a run is writing). Never "
                              "written over: a results file being scored, or an existing file that a score command "
                              "did not write; such an --out is refused (exit 2) before anything is scored, and "
@@ -80,19 +105,31 @@ def _results_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _legacy_options(args) -> None:
-    """The old spellings as the new ones, with a warning line each."""
+    """--protocol and the old spellings as the new ones (a warning line each old one); fills in the
+    protocol's default --targets."""
     if args.gt == _LEGACY_COMPARE:
         warn("--gt bopdistrib is deprecated: use --compare (bop and bop-distrib side by side)")
         args.gt, args.compare = "auto", True
     protocol = getattr(args, "protocol", None)
-    if protocol == "bop19":
-        warn("--protocol bop19 is deprecated: use --gt bop")
-        args.gt = "bop"
+    if protocol in PROTOCOLS:
+        # An explicit protocol is a BOP protocol: its GT is bop unless --gt says otherwise (as
+        # `--protocol bop19` always meant).
+        args.protocol_name = protocol
+        if args.gt == "auto":
+            args.gt = "bop"
     elif protocol == _LEGACY_COMPARE:
         warn("--protocol bopdistrib is deprecated: use --compare (bop and bop-distrib side by side)")
         args.compare = True
+    if args.protocol_name == "bop24":
+        if args.compare:
+            raise CommandError("--compare compares GTs under the BOP'19 protocol; --protocol bop24 scores under the "
+                               "bop GT only")
+        if args.gt != "bop":
+            raise CommandError(f"--protocol bop24 scores under the bop GT (global symmetries) only, not --gt {args.gt}")
     if args.compare and args.gt == "bop":
         raise CommandError("--compare reports bop and bop-distrib side by side: give --gt auto or bop-distrib, not bop")
+    if args.targets is None:
+        args.targets = DEFAULT_TARGETS[args.protocol_name]
 
 
 def _print_heading(name: str, about: str) -> None:
@@ -109,6 +146,18 @@ def _print_bop19(score, per_object: bool) -> None:
         for name, metric in score.metrics.items():
             print(f"\nper object, {name.upper()}:")
             print_lines(table_lines(metric.per_object, float_format=lambda v: f"{v:.3f}"))
+
+
+def _print_bop24(score, per_object: bool) -> None:
+    counts = score.estimates
+    _print_heading(score.name, f"BOP'24, GT: {score.gt}, {sum(score.metrics['mssd'].targets)} targets, "
+                               f"{counts.get('evaluated', 0)} estimates evaluated, skipped rows: {score.skipped_rows}")
+    print_lines(table_lines(score.summary(), float_format=lambda v: f"{v:.4f}"))
+    print(f"bop24_mAP {score.mAP:.4f}  (mean of the MSSD and MSPD mAPs); average time per image "
+          f"{score.average_time_per_image:.3f} s")
+    if per_object:
+        print("\nper object, AP (mean over the thresholds):")
+        print_lines(table_lines(score.per_object(), float_format=lambda v: f"{v:.3f}"))
 
 
 def _print_distribution(score, per_object: bool) -> None:
@@ -147,7 +196,7 @@ def _check_score_outputs(args, paths: list[Path]) -> None:
         return
     if len(paths) > 1 and is_json_out(out):
         raise CommandError(f"--out {out}: several results files need a folder, not a .json file")
-    planned = output_paths([path.stem for path in paths], out)
+    planned = output_paths([path.stem for path in paths], out, figures=args.protocol_name == "bop24")
     for output in planned:
         if output.name == MANIFEST_NAME:  # the folder's manifest: written over by the run itself
             if len(paths) == 1 and is_json_out(out):
@@ -164,7 +213,8 @@ def _check_score_outputs(args, paths: list[Path]) -> None:
     check_outputs(planned, inputs=paths, given=out)
     if len(paths) == 1 and is_json_out(out):
         check_output_file(out, replaceable=replaceable_output)
-        check_output_file(planned[1], replaceable=replaceable_output, given=out)
+        for beside in planned[1:]:
+            check_output_file(beside, replaceable=replaceable_output, given=out)
     else:
         if out.exists() and not out.is_dir():
             raise CommandError(f"--out {out}: an existing file, not a folder ({_OUT_HINT})")
@@ -183,7 +233,9 @@ def _check_score_outputs(args, paths: list[Path]) -> None:
 def _gt_sources(args, dataset) -> dict:
     """label -> GT source: the one --gt picks ("auto": the harness's rule), or bop then bop-distrib
     with --compare (the last one is the run's GT)."""
-    if args.compare:
+    if args.protocol_name == "bop24":  # checked by _legacy_options: the bop GT only
+        labels = ["bop"]
+    elif args.compare:
         labels = ["bop", "bop-distrib"]
     elif args.gt == "auto":
         labels = [default_gt_source(dataset, args.distrib_root).name]
@@ -256,7 +308,9 @@ def run(args) -> int:
         scores = [dataclasses.replace(score, extra={**score.extra, "bop_gt": bop_score.to_dict()})
                   for score, bop_score in zip(scores, scores_by_gt["bop"])]
     for score in scores if not (args.quiet and len(scores) > 1) else ():  # --quiet: the leaderboard only
-        if protocol == "bop19":
+        if protocol == "bop24":
+            _print_bop24(score, args.per_object)
+        elif protocol == "bop19":
             _print_bop19(score, args.per_object)
         else:
             _print_distribution(score, args.per_object)
@@ -268,8 +322,22 @@ def run(args) -> int:
             warn(issue)
     if len(scores) > 1 and not args.compare:
         print("\nleaderboard" + (" (ranked within each dataset):" if len(groups) > 1 else ":"))
-        print_lines(table_lines(board, float_format=lambda v: f"{v:.4f}", keys=3 if len(groups) > 1 else 2))
+        shown = board
+        if protocol == "bop24":  # short headers; the bop25_* aliases (= the MSSD columns) are written only
+            shown = board.drop(columns=[c for c in board.columns if c.startswith("bop25_")]).rename(
+                columns=_BOP24_SHORT)
+            print("(MSSD, MSPD, MSSD_mm: bop24_mAP_<error>; time_s: bop24_average_time_per_image)")
+        print_lines(table_lines(shown, float_format=lambda v: f"{v:.4f}", keys=3 if len(groups) > 1 else 2))
     if args.out is not None:
-        for path in write_outputs(scores, comparison if args.compare else board, args.out, command=args.command):
+        figure = _detection_figure if protocol == "bop24" else None
+        for path in write_outputs(scores, comparison if args.compare else board, args.out, command=args.command,
+                                  figure=figure):
             print(f"wrote {path}")
     return 0
+
+
+def _detection_figure(score, path: Path) -> Path:
+    """The per-object precision/recall curves of a BOP'24 score, as a PNG at ``path``."""
+    from bopdist_eval.report.figures import detection_pr_figure
+
+    return detection_pr_figure(score.to_dict(), path, title=score.name)

@@ -428,6 +428,26 @@ class BopDataset:
             targets.append(Target(*ids))
         return targets
 
+    @cached_property
+    def image_targets(self) -> list[tuple[int, int]]:
+        """The targets file as BOP'24 image targets: [(scene_id, im_id)], each image once, grouped by
+        scene in the order scenes first appear and images in the order they first appear (the
+        reference's order). Reads ``[{"scene_id", "im_id"}]`` (test_targets_bop24.json); a BOP'19
+        file's entries name their images too (their obj_id / inst_count are not used)."""
+        raw = read_json(self.targets_path)
+        if not isinstance(raw, list):
+            raise DataFileError(f"{self.targets_path}: expected a list of image targets "
+                                f"[{{scene_id, im_id}}], found {type(raw).__name__}")
+        if not raw:
+            raise DataFileError(f"{self.targets_path}: the list of targets is empty (nothing to evaluate)")
+        by_scene: dict[int, dict[int, None]] = {}
+        for index, entry in enumerate(raw):
+            where = f"{self.targets_path}: target {index}"
+            json_dict(entry, where, "an image target {scene_id, im_id}")
+            scene_id, im_id = (json_id(_require(entry, key, where), where, key) for key in ("scene_id", "im_id"))
+            by_scene.setdefault(scene_id, {})[im_id] = None
+        return [(scene_id, im_id) for scene_id, images in by_scene.items() for im_id in images]
+
     # Images and masks (lazy) ---------------------------------------------------------------
     def rgb_path(self, scene_id: int, im_id: int) -> Path:
         folder = self.scene_path(scene_id)

@@ -18,12 +18,9 @@ import pandas as pd
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import PoseResults
 from bopdist_eval.gt import GlobalSymmetryGT, GTSource
+from bopdist_eval.evaluate.pose_errors import raw_error_matrices
 from bopdist_eval.evaluate.targets import UNCHECKED, TargetImage, target_images, target_rows_issues
 from bopdist_eval.metrics.matching import MSPD_THRESHOLDS, MSSD_THRESHOLDS, matched_counts, recall
-from bopdist_eval.metrics.pose_distances import PoseSet, pair_minima
-
-METRIC_DISTANCE = {"mssd": "msd", "mspd": "mpd"}
-
 
 @dataclass(frozen=True)
 class Bop19Params:
@@ -152,81 +149,32 @@ def _group_rows(results: PoseResults) -> dict[tuple[int, int, int], np.ndarray]:
 def compute_errors(results: PoseResults, dataset: BopDataset, gt_source: GTSource,
                    params: Bop19Params = Bop19Params(), images: list[TargetImage] | None = None
                    ) -> list[ImageObjectErrors]:
-    """Errors of the top ``inst_count`` estimates of every target against the GTs of its object.
-
-    All (image, object) targets of one object are evaluated together (:func:`pair_minima` over
-    the list of their estimate x GT-pose pairs): one batched pass per object and metric."""
+    """Errors of the top ``inst_count`` estimates of every target against the GTs of its object
+    (all targets of one object in one batched pass: :func:`~bopdist_eval.evaluate.pose_errors.raw_error_matrices`)."""
     images = target_images(dataset, params.visib_gt_min) if images is None else images
     rows_by_key = _group_rows(results)
     width_factor = 640.0 / dataset.image_width
-    targets = []  # (image, obj_id, estimate rows, GTs), in target order
+    targets = []  # (scene_id, im_id, estimate rows, GTs) in target order, and each one's image
+    owners = []
     for image in images:
         for obj_id, inst_count in image.inst_counts.items():
             rows = rows_by_key.get((image.scene_id, image.im_id, obj_id), np.empty(0, dtype=np.int64))[:inst_count]
-            targets.append((image, obj_id, rows, [g for g in image.gts if g.obj_id == obj_id]))
-    errors: list[dict[str, np.ndarray]] = [{m: np.empty((len(rows), len(gts))) for m in params.metrics}
-                                           for _, _, rows, gts in targets]
-    by_object = defaultdict(list)
-    for index, (_, obj_id, rows, gts) in enumerate(targets):
-        if len(rows) and len(gts):
-            by_object[obj_id].append(index)
-    for obj_id, indices in by_object.items():
-        for index, values in zip(indices, _object_errors(results, dataset, gt_source, params, obj_id,
-                                                         [targets[i] for i in indices], width_factor)):
-            errors[index] = values
+            targets.append((image.scene_id, image.im_id, rows, [g for g in image.gts if g.obj_id == obj_id]))
+            owners.append((image, obj_id))
+
+    def cutoff(metric: str, diameter: float) -> float:
+        largest = max(params.thresholds(metric))
+        return largest * diameter if metric == "mssd" else largest / width_factor
+
+    raw = raw_error_matrices(results, dataset, gt_source, targets, tuple(params.metrics), cutoff)
     out = []
-    for (image, obj_id, rows, gts), values in zip(targets, errors):
+    for (image, obj_id), (_, _, rows, gts), values in zip(owners, targets, raw):
+        diameter = dataset.geometry(obj_id).diameter if len(rows) and len(gts) else 1.0
+        errors = {m: values[m] / diameter if m == "mssd" else width_factor * values[m] for m in params.metrics}
         gt_ids = np.array([g.gt_id for g in gts], dtype=np.int64)
         valid = image.valid[gt_ids] if len(gt_ids) else np.zeros(0, dtype=bool)
         inst_ids = results.inst_id[rows] if results.has_inst_id else np.full(len(rows), -1, dtype=np.int64)
-        out.append(ImageObjectErrors(image.scene_id, image.im_id, obj_id, rows, gt_ids, valid, values, inst_ids))
-    return out
-
-
-def _object_errors(results: PoseResults, dataset: BopDataset, gt_source: GTSource, params: Bop19Params,
-                   obj_id: int, targets: list, width_factor: float) -> list[dict[str, np.ndarray]]:
-    """{metric: (E, G) normalised errors} for each (image, estimate rows, GTs) target of one object."""
-    geometry = dataset.geometry(obj_id)
-    est_rows, est_K, gt_R, gt_t, gt_K = [], [], [], [], []
-    pair_rows, pair_cols, pair_segments, shapes = [], [], [], []
-    estimates = copies = segments = 0
-    for image, _, rows, gts in targets:
-        K = dataset.camera_K(image.scene_id, image.im_id)
-        gt_sets = [gt_source.poses(g) for g in gts]
-        sizes = np.array([len(s) for s in gt_sets], dtype=np.int64)
-        group = np.repeat(np.arange(len(gts)), sizes)
-        count, total = len(rows), int(sizes.sum())
-        est_rows.append(rows)
-        est_K.append(np.broadcast_to(K, (count, 3, 3)))
-        gt_R.extend(s.R for s in gt_sets)
-        gt_t.extend(s.t for s in gt_sets)
-        gt_K.append(np.broadcast_to(K, (total, 3, 3)))
-        estimate = np.repeat(np.arange(count), total)
-        pair_rows.append(estimates + estimate)
-        pair_cols.append(copies + np.tile(np.arange(total), count))
-        pair_segments.append(segments + estimate * len(gts) + np.tile(group, count))
-        shapes.append((segments, count, len(gts)))
-        estimates, copies, segments = estimates + count, copies + total, segments + count * len(gts)
-    rows = np.concatenate(est_rows)
-    a = PoseSet(results.R[rows], results.t[rows])
-    b = PoseSet(np.concatenate(gt_R), np.concatenate(gt_t))
-    K_a, K_b = np.concatenate(est_K), np.concatenate(gt_K)
-    pairs = np.concatenate(pair_rows), np.concatenate(pair_cols), np.concatenate(pair_segments)
-    out = [{} for _ in targets]
-    for metric in params.metrics:
-        max_threshold = max(params.thresholds(metric))
-        cutoff = max_threshold * geometry.diameter if metric == "mssd" else max_threshold / width_factor
-        minima, _ = pair_minima(METRIC_DISTANCE[metric], geometry, a, b, *pairs, segments, cutoff, K_a, K_b)
-        for values, (image, _, target_rows, gts), (first, count, gt_count) in zip(out, targets, shapes):
-            raw = minima[first:first + count * gt_count].reshape(count, gt_count)
-            if metric == "mssd":
-                # As the reference: infinite error when the bounding spheres do not overlap.
-                with np.errstate(over="ignore"):  # an absurd t is just far: inf
-                    centre = np.linalg.norm(results.t[target_rows][:, None, :] - np.stack([g.t for g in gts])[None],
-                                            axis=2)
-                values[metric] = np.where(centre < geometry.diameter, raw, np.inf) / geometry.diameter
-            else:
-                values[metric] = width_factor * raw
+        out.append(ImageObjectErrors(image.scene_id, image.im_id, obj_id, rows, gt_ids, valid, errors, inst_ids))
     return out
 
 

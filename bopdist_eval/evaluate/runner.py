@@ -11,9 +11,10 @@ from tqdm import tqdm
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import ResultName, read_results  # noqa: F401 - ResultName: its old home
 from bopdist_eval.evaluate.bop19 import Bop19Params, Bop19Score, score_bop19
+from bopdist_eval.evaluate.bop24 import ERROR_TYPES, Bop24Params, Bop24Score, score_bop24
 from bopdist_eval.evaluate.distribution import DistributionParams, DistributionScore, score_distribution
 from bopdist_eval.gt import GlobalSymmetryGT
-from bopdist_eval.evaluate.targets import check_target_rows
+from bopdist_eval.evaluate.targets import check_target_rows, detection_images, detection_targets
 from bopdist_eval.io import (MANIFEST_NAME, DataFileError, atomic_write_json, atomic_write_text,
                              incomplete_run_note, read_json, read_manifest, remove_stale_temporaries, write_manifest)
 
@@ -92,20 +93,23 @@ def scan_results_paths(paths) -> tuple[list[Path], list[str]]:
 
 def score_files(paths, dataset: BopDataset, protocol: str = "bop19", strict: bool = True,
                 progress: bool = True, bop19_params: Bop19Params = Bop19Params(),
-                distribution_params: DistributionParams = DistributionParams(), gt_source=None):
+                distribution_params: DistributionParams = DistributionParams(), gt_source=None,
+                bop24_params: Bop24Params = Bop24Params()):
     """Score each file; returns (scores, leaderboard DataFrame sorted by rank).
 
-    protocol: "bop19" (single pose, recalls and AR) or "distribution" (precision/recall);
+    protocol: "bop19" (single pose, recalls and AR), "bop24" (6D detection, mAP; the dataset's
+    targets file: image targets) or "distribution" (precision/recall);
     gt_source: the GT side (default: the global symmetries, :class:`GlobalSymmetryGT`).
     """
     scores_by_gt, _ = compare_gt_sources(paths, dataset, {"gt": gt_source or GlobalSymmetryGT(dataset)}, protocol,
-                                         strict, progress, bop19_params, distribution_params)
+                                         strict, progress, bop19_params, distribution_params, bop24_params)
     return scores_by_gt["gt"], leaderboard(scores_by_gt["gt"])
 
 
 def compare_gt_sources(paths, dataset: BopDataset, gt_sources: dict, protocol: str = "bop19", strict: bool = True,
                        progress: bool = True, bop19_params: Bop19Params = Bop19Params(),
-                       distribution_params: DistributionParams = DistributionParams()):
+                       distribution_params: DistributionParams = DistributionParams(),
+                       bop24_params: Bop24Params = Bop24Params()):
     """Score each file under several GT sources (read once): ({label: [scores]}, side-by-side table).
 
     gt_sources: {label: GTSource}, e.g. {"bop": GlobalSymmetryGT(d), "bop-distrib": DistribGT(d)}.
@@ -113,11 +117,16 @@ def compare_gt_sources(paths, dataset: BopDataset, gt_sources: dict, protocol: s
     the rank change of the last source against the first (positive = moved up).
     """
     scores_by_gt = {label: [] for label in gt_sources}
+    # BOP'24: a row can score when it is for an object of a target image's GT.
+    targets = detection_targets(detection_images(dataset, bop24_params.visib_gt_min)) if protocol == "bop24" else None
     for path in tqdm(list(paths), desc=f"scoring ({protocol})", unit="file", disable=not progress):
         results = read_results(path, strict=strict, known_obj_ids=set(dataset.obj_ids))
-        problem = check_target_rows(results, dataset, strict)  # strict: error; lenient: the scores' issue
+        problem = check_target_rows(results, dataset, strict, targets)  # strict: error; lenient: the scores' issue
         for label, gt_source in gt_sources.items():
-            if protocol == "bop19":
+            if protocol == "bop24":
+                scores_by_gt[label].append(score_bop24(results, dataset, gt_source, bop24_params,
+                                                       target_problem=problem))
+            elif protocol == "bop19":
                 scores_by_gt[label].append(score_bop19(results, dataset, gt_source, bop19_params,
                                                        target_problem=problem))
             else:
@@ -132,7 +141,7 @@ def side_by_side(scores_by_gt: dict) -> pd.DataFrame:
     labels = list(scores_by_gt)
     for label in labels:
         board = leaderboard(scores_by_gt[label])
-        if board.empty:
+        if board.empty or "bop24_mAP" in board:  # BOP'24 scores are under one GT only
             return board
         keep = ["method", "rank", "AR", "AR_MSSD", "AR_MSPD"] if "AR" in board else \
             ["method", "rank", "P_MPD", "R_MPD", "P_MSD", "R_MSD", "rank_score"]
@@ -147,8 +156,16 @@ def side_by_side(scores_by_gt: dict) -> pd.DataFrame:
 def leaderboard(scores) -> pd.DataFrame:
     """One row per results file, best first, with a 1-based rank."""
     rows = []
+    key = "AR"
     for score in scores:
-        if isinstance(score, Bop19Score):
+        if isinstance(score, Bop24Score):
+            found = score.reference_scores()
+            row = {"method": score.name, "bop24_mAP": found.pop("bop24_mAP"),
+                   **{f"bop24_mAP_{name}": found.pop(f"bop24_mAP_{name}") for name in ("mssd", "mspd", "mssd_mm")},
+                   "bop24_average_time_per_image": found.pop("bop24_average_time_per_image"),
+                   "skipped_rows": score.skipped_rows, **found}  # then the bop25_* aliases
+            key = "bop24_mAP"
+        elif isinstance(score, Bop19Score):
             row = {"method": score.name, "AR": score.AR}
             row.update({f"AR_{name.upper()}": m.AR for name, m in score.metrics.items()})
             row["skipped_rows"] = score.skipped_rows
@@ -176,7 +193,9 @@ def write_score(score, out_json: Path) -> list[Path]:
     out_json = Path(out_json)
     atomic_write_json(out_json, score.to_dict())
     csv_path = out_json.with_suffix(".csv")
-    if isinstance(score, Bop19Score):
+    if isinstance(score, Bop24Score):
+        table = score.per_object_thresholds()
+    elif isinstance(score, Bop19Score):
         frames = []
         for name, metric in score.metrics.items():
             frame = metric.per_object.copy()
@@ -194,7 +213,8 @@ LEADERBOARD_NAME = "leaderboard.csv"
 #: The columns of the tables :func:`write_outputs` writes as leaderboard.csv (:func:`leaderboard`, with
 #: "dataset" for several datasets, and :func:`side_by_side`, as "NAME [GT label]"), besides AR_<METRIC>.
 _BOARD_COLUMNS = {"rank", "method", "dataset", "AR", "P_MPD", "R_MPD", "P_MSD", "R_MSD", "rank_score", "instances",
-                  "skipped_rows", "rank change"}
+                  "skipped_rows", "rank change", "bop24_mAP", "bop25_mAP", "bop25_mAP_mm",
+                  "bop24_average_time_per_image", *(f"bop24_mAP_{name}" for name in ERROR_TYPES)}
 
 
 def is_json_out(out: Path) -> bool:
@@ -209,14 +229,21 @@ def is_leaderboard_header(columns: list[str]) -> bool:
             and all(name in _BOARD_COLUMNS or re.fullmatch(r"AR_[A-Z]+", name) for name in names))
 
 
-def output_paths(names, out: Path) -> list[Path]:
+#: The figure :func:`write_outputs` writes beside a score's JSON when given a figure writer
+#: (BOP'24: the per-object precision/recall curves), as the suffix of that JSON's name.
+FIGURE_SUFFIX = ".png"
+
+
+def output_paths(names, out: Path, figures: bool = False) -> list[Path]:
     """The files :func:`write_outputs` writes for results files named ``names`` (their stems): one
-    with ``OUT.json``: OUT.json, OUT.csv; else OUT/<name>.json, OUT/<name>.csv each, OUT/leaderboard.csv."""
+    with ``OUT.json``: OUT.json, OUT.csv (and OUT.png with ``figures``); else OUT/<name>.json,
+    OUT/<name>.csv (OUT/<name>.png) each, OUT/leaderboard.csv."""
     out = Path(out)
     names = list(names)
+    suffixes = (".json", ".csv", FIGURE_SUFFIX) if figures else (".json", ".csv")
     if len(names) == 1 and is_json_out(out):
-        return [out, out.with_suffix(".csv")]
-    return [out / f"{name}{suffix}" for name in names for suffix in (".json", ".csv")] + [out / LEADERBOARD_NAME]
+        return [out.with_suffix(suffix) if suffix != ".json" else out for suffix in suffixes]
+    return [out / f"{name}{suffix}" for name in names for suffix in suffixes] + [out / LEADERBOARD_NAME]
 
 
 def replaceable_output(path: Path) -> bool:
@@ -237,7 +264,7 @@ def replaceable_output(path: Path) -> bool:
         with open(path, encoding="utf-8", errors="replace") as handle:
             columns = handle.readline().rstrip("\r\n").split(",")
         return is_leaderboard_header(columns)
-    return path.suffix == ".csv" and _is_score_json(path.with_suffix(".json"))
+    return path.suffix in (".csv", FIGURE_SUFFIX) and _is_score_json(path.with_suffix(".json"))
 
 
 def _is_score_json(path: Path) -> bool:
@@ -248,8 +275,11 @@ def _is_score_json(path: Path) -> bool:
     return isinstance(content, dict) and ({"mspd", "mssd"} <= set(content) or {"mpd", "msd"} <= set(content))
 
 
-def write_outputs(scores, board: pd.DataFrame, out: Path, command: str = "score") -> list[Path]:
+def write_outputs(scores, board: pd.DataFrame, out: Path, command: str = "score", figure=None) -> list[Path]:
     """One file: OUT.json + OUT.csv; several: OUT/ gets <name>.json (+ .csv) each and leaderboard.csv.
+
+    figure: a callable ``figure(score, path)`` that writes a score's figure (atomically) to ``path``,
+    OUT.png / OUT/<name>.png beside its JSON (the report layer draws it; default: no figure).
 
     The folder's manifest (:data:`~bopdist_eval.io.MANIFEST_NAME`) lists these files, so that
     ``bopdist score`` on that folder skips them, and says ``"complete": false`` until every file is
@@ -258,18 +288,22 @@ def write_outputs(scores, board: pd.DataFrame, out: Path, command: str = "score"
     killed run left for these outputs are removed.
     """
     out = Path(out)
-    planned = output_paths([score.name for score in scores], out)
+    planned = output_paths([score.name for score in scores], out, figures=figure is not None)
     folder = planned[0].parent
     for path in [*planned, folder / MANIFEST_NAME]:
         remove_stale_temporaries(path)
     write_manifest(folder, command, [path.name for path in planned], complete=False)
     if len(scores) == 1 and is_json_out(out):
         written = write_score(scores[0], out)
+        if figure is not None:
+            written.append(figure(scores[0], out.with_suffix(FIGURE_SUFFIX)))
     else:
         (out / LEADERBOARD_NAME).unlink(missing_ok=True)
         written = []
         for score in scores:
             written += write_score(score, out / f"{score.name}.json")
+            if figure is not None:
+                written.append(figure(score, out / f"{score.name}{FIGURE_SUFFIX}"))
         written.append(atomic_write_text(out / LEADERBOARD_NAME, board.to_csv(index=False)))
     write_manifest(folder, command, [path.name for path in planned], complete=True)
     return written

@@ -46,6 +46,36 @@ def target_images(dataset: BopDataset, visib_gt_min: float = -1.0) -> list[Targe
     return images
 
 
+def detection_images(dataset: BopDataset, visib_gt_min: float = 0.1) -> list[TargetImage]:
+    """The BOP'24 target images (:attr:`BopDataset.image_targets`, in the reference's order) with
+    every GT instance: ``valid`` says which count as targets (visib_fract >= visib_gt_min; the
+    others can be matched but are ignored) and ``inst_counts`` holds every object of the image's
+    GT with its number of instances (visible or not), in the order the GT first names them."""
+    images = []
+    for scene_id, im_id in dataset.image_targets:
+        scene = dataset.scene_gt(scene_id)
+        if im_id not in scene:
+            raise DataFileError(f"{dataset.targets_path}: scene {scene_id}, image {im_id} has no GT in scene_gt.json")
+        gts = tuple(scene[im_id])
+        visib = np.array([g.visib_fract for g in gts])
+        if np.isnan(visib).any():
+            raise DataFileError(
+                f"{dataset.scene_path(scene_id) / 'scene_gt_info.json'}: visib_fract missing for image {im_id}"
+                " (needed to tell the GT instances to ignore; run `bopdist gt-info` to compute it)"
+            )
+        inst_counts: dict[int, int] = {}
+        for g in gts:
+            inst_counts[g.obj_id] = inst_counts.get(g.obj_id, 0) + 1
+        images.append(TargetImage(scene_id, im_id, gts, visib >= visib_gt_min, inst_counts))
+    return images
+
+
+def detection_targets(images: list[TargetImage]) -> list[Target]:
+    """The (image, object) pairs a BOP'24 row can score in: every object of each target image's GT."""
+    return [Target(image.scene_id, image.im_id, obj_id, count) for image in images
+            for obj_id, count in image.inst_counts.items()]
+
+
 # ----------------------------------------------------------------------------------------------
 # Results against the targets: a file that can score nothing, inst_ids that name no GT instance.
 
@@ -104,10 +134,13 @@ def target_rows_problem(results: PoseResults, targets: list[Target], dataset_lab
             f"{_id_list(t.obj_id for t in targets if (t.scene_id, t.im_id) in {k[:2] for k in triples})})")
 
 
-def check_target_rows(results: PoseResults, dataset: BopDataset, strict: bool = True) -> str | None:
-    """:func:`target_rows_problem` against the dataset's targets: raises it as a
-    :class:`ResultsFileError` in strict mode, returns it (or None) otherwise."""
-    problem = target_rows_problem(results, dataset.targets, f"{dataset.name}/{dataset.split}")
+def check_target_rows(results: PoseResults, dataset: BopDataset, strict: bool = True,
+                      targets: list[Target] | None = None) -> str | None:
+    """:func:`target_rows_problem` against the dataset's targets (or ``targets``, e.g. the BOP'24
+    :func:`detection_targets`): raises it as a :class:`ResultsFileError` in strict mode, returns
+    it (or None) otherwise."""
+    targets = dataset.targets if targets is None else targets
+    problem = target_rows_problem(results, targets, f"{dataset.name}/{dataset.split}")
     if problem is not None and strict:
         raise ResultsFileError(problem)
     return problem

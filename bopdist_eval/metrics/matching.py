@@ -38,16 +38,31 @@ def greedy_match(errors: np.ndarray, valid: np.ndarray, threshold: float) -> np.
 
     errors: (E, G) normalised errors; valid: (G,) bool. Each estimate takes the unmatched
     valid GT with the smallest error strictly below ``threshold`` (the first such GT on
-    ties). Returns (G,) the matched estimate row per GT, -1 if none.
+    ties). Returns (G,) the matched estimate row per GT, -1 if none. Only the rows with some
+    valid error below the threshold are visited (a row without one takes nothing), and with one
+    valid GT the first such row takes it.
     """
+    errors = np.asarray(errors)
+    valid = np.asarray(valid, dtype=bool)
     matched = np.full(errors.shape[1], -1, dtype=np.int64)
+    if errors.size == 0:
+        return matched
+    below = (errors < threshold) & valid
+    columns = np.flatnonzero(valid)
+    if len(columns) == 1:
+        rows = np.flatnonzero(below[:, columns[0]])
+        if len(rows):
+            matched[columns[0]] = rows[0]
+        return matched
     available = valid.copy()
-    for row in range(errors.shape[0]):
-        candidates = np.where(available & (errors[row] < threshold), errors[row], np.inf)
+    for row in np.flatnonzero(below.any(axis=1)).tolist():
+        candidates = np.where(available & below[row], errors[row], np.inf)
         best = int(np.argmin(candidates))
         if np.isfinite(candidates[best]):
             matched[best] = row
             available[best] = False
+            if not available.any():
+                break
     return matched
 
 

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bopdist_eval.arrays import nonzero_2d
 from bopdist_eval.geometry.model_geometry import ModelGeometry
 
 # Budget of float64 elements per temporary array (2 MB): cache-sized temporaries are reused
@@ -509,7 +510,7 @@ class PoseDistance:
             best_rows = np.argmin(bound, axis=0)
             cols = np.flatnonzero(alive[best_rows, np.arange(len(b))])
             first[best_rows[cols], cols] = True
-        rows, cols = np.nonzero(first)
+        rows, cols = nonzero_2d(first)
         E[rows, cols] = self.exact(a, b, rows, cols)
         exact = len(rows)
 
@@ -521,7 +522,7 @@ class PoseDistance:
         if column_min:
             candidates |= bound < E.min(axis=0, keepdims=True) * (1 + _MARGIN)
         candidates &= alive & ~first
-        rows, cols = np.nonzero(candidates)
+        rows, cols = nonzero_2d(candidates)
         E[rows, cols] = self.exact(a, b, rows, cols)
         return E, PairCounts(bounded=bound.size, exact=exact + len(rows))
 
@@ -664,7 +665,7 @@ class NearestBins:
             stages = (("argmin", 1), ("candidates", 1), ("candidates", 4))
 
         def evaluate(mask: np.ndarray, depth: int) -> None:
-            rows, cols = np.nonzero(mask & (level < depth))
+            rows, cols = nonzero_2d(mask & (level < depth))
             if len(rows) == 0:
                 return
             if depth == 4:

@@ -52,7 +52,8 @@ def pr_curves_figure(runs: list[Run], path: str | Path) -> Path:
         ax.set_ylabel("precision / recall")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="upper left")
+        if ax.get_legend_handles_labels()[0]:  # runs without curves (nothing scored) draw none
+            ax.legend(fontsize=7, loc="upper left")
     figure.tight_layout()
     return _save(figure, Path(path))
 
@@ -116,3 +117,61 @@ def so3_instance_figure(path: str | Path, R_gt: np.ndarray, panels, title: str =
     from bopdist_eval.report.so3 import so3_figure
 
     return _save(so3_figure(panels, R_gt, title, axis), Path(path))
+
+
+#: BOP'24 error types, in the order of the figure's columns, with their panel titles.
+_DETECTION_ERRORS = (("mssd", "MSSD"), ("mssd_mm", "MSSD (mm)"), ("mspd", "MSPD"))
+
+
+def detection_pr_figure(score: dict, path: str | Path, title: str = "") -> Path:
+    """BOP'24 precision/recall curves of one results file: one row of panels per object, one column
+    per error type (MSSD, MSSD in mm, MSPD), one curve per threshold (COCO's interpolated precision
+    at the 101 recall levels, whose mean is that threshold's AP). ``score``: the score's JSON
+    content (``Bop24Score.to_dict()``); written atomically (PNG)."""
+    from bopdist_eval.io import atomic_path
+
+    plt = _pyplot()
+    obj_ids = list(score["mssd"]["objects"])
+    rows = max(1, len(obj_ids))
+    width, row_height, top, bottom = 4.0 * len(_DETECTION_ERRORS), 2.5, 0.8, 1.3  # inches
+    height = row_height * rows + top + bottom
+    figure, axes = plt.subplots(rows, len(_DETECTION_ERRORS), figsize=(width, height), squeeze=False,
+                                sharex=True, sharey=True)
+    # A fixed layout (no tight_layout / bbox_inches="tight": each would draw the figure once more).
+    figure.subplots_adjust(left=0.06, right=0.99, top=1 - top / height, bottom=bottom / height, hspace=0.35,
+                           wspace=0.08)
+    ticks = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]
+    colormap = plt.get_cmap("viridis")
+    for column, (name, label) in enumerate(_DETECTION_ERRORS):
+        entry = score[name]
+        recall = entry["recall_levels"]
+        thresholds = entry["thresholds"]
+        for row, obj_id in enumerate(obj_ids):
+            ax = axes[row][column]
+            found = entry["objects"][obj_id]
+            for index, (threshold, precision) in enumerate(zip(thresholds, found["precision"])):
+                ax.plot(recall, precision, color=colormap(index / max(1, len(thresholds) - 1)), linewidth=1.0,
+                        label=f"{threshold:g}")
+            ax.set_title(f"obj {obj_id}, {label}: AP {found['AP']:.3f} ({found['targets']} GT, "
+                         f"{found['estimates']} est.)", fontsize=8)
+            ax.grid(True, alpha=0.3)
+        if obj_ids:  # below the last row, where it hides no curve
+            axes[-1][column].legend(title=f"threshold θ ({entry['threshold_unit']})", fontsize=7, title_fontsize=7,
+                                    loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=5)
+        else:
+            axes[0][column].set_title(f"{label}: no object with a visible GT instance", fontsize=8)
+        axes[-1][column].set_xlabel("recall")
+    axes[0][0].set_xlim(0, 1)
+    axes[0][0].set_ylim(-0.02, 1.02)
+    axes[0][0].set_xticks(ticks)
+    axes[0][0].set_yticks(ticks)
+    for row in range(rows):
+        axes[row][0].set_ylabel("precision")
+    heading = title or "BOP'24 6D detection"
+    figure.suptitle(f"{heading}: bop24_mAP {score['bop24_mAP']:.4f} (MSSD {score['bop24_mAP_mssd']:.4f}, "
+                    f"MSPD {score['bop24_mAP_mspd']:.4f}, MSSD mm {score['bop24_mAP_mssd_mm']:.4f})", fontsize=9)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, dpi=100 if rows <= 8 else 60, format="png")
+    plt.close(figure)
+    return path

@@ -63,7 +63,7 @@ def test_explicit_grids_are_parsed_as_json_and_checked_against_the_methods_param
         parse_grid("nope")
 
 
-SMALL = {"k": [3, 4], "tau_corr": [0.65, 0.8], "tau_dens": [10], "tau_score": [0.9]}
+SMALL = {"k": [2, 3], "tau_corr": [0.65, 0.8], "tau_dens": [10], "tau_score": [0.9]}
 
 
 @pytest.fixture(scope="module")
@@ -81,9 +81,9 @@ def _params(trained, cache):
 def test_sweep_reuses_stage1_and_executors_agree(trained, test_split, tmp_path):
     serial = run_sweep("corr2distrib", _params(trained, tmp_path / "cache"), test_split, tmp_path / "serial",
                        named_grid("corr2distrib", "paper", SMALL), executor="serial", progress=False)
-    assert [r["name"] for r in serial] == ["k=4_tau_corr=0.65_tau_dens=10_tau_score=0.9",
+    assert [r["name"] for r in serial] == ["k=2_tau_corr=0.65_tau_dens=10_tau_score=0.9",
                                            "k=3_tau_corr=0.65_tau_dens=10_tau_score=0.9",
-                                           "k=4_tau_corr=0.8_tau_dens=10_tau_score=0.9"]
+                                           "k=2_tau_corr=0.8_tau_dens=10_tau_score=0.9"]
     assert "network" in serial[0]["stages_per_crop"]
     for row in serial[1:]:  # the network ran once per crop, for the first configuration
         assert "stage1_cached" in row["stages_per_crop"] and "network" not in row["stages_per_crop"]

@@ -38,3 +38,26 @@ def test_matched_counts_equal_greedy_matching_per_threshold():
             expected = [int(((greedy_match(errors, valid, th) >= 0) & valid).sum()) if shape[1] else 0
                         for th in thresholds]
             np.testing.assert_array_equal(matched_counts(errors, valid, thresholds), expected)
+
+
+def _greedy_by_rows(errors, valid, threshold):
+    """The matching as SPEC §4 states it, one estimate after the other (reference for the tests)."""
+    matched, available = np.full(errors.shape[1], -1), valid.copy()
+    for row in range(errors.shape[0]):
+        below = [g for g in range(errors.shape[1]) if available[g] and errors[row, g] < threshold]
+        if below:
+            best = min(below, key=lambda g: (errors[row, g], g))
+            matched[best], available[best] = row, False
+    return matched
+
+
+def test_greedy_match_equals_the_row_by_row_definition_with_ties():
+    rng = np.random.default_rng(4)
+    for shape in [(1, 1), (1, 5), (6, 1), (4, 4), (9, 3), (3, 9)]:
+        for _ in range(50):
+            errors = np.round(rng.random(shape) * 0.5, 1)  # many equal errors
+            errors[rng.random(shape) < 0.2] = np.inf
+            valid = rng.random(shape[1]) < 0.8
+            for threshold in (0.05, 0.2, 0.35, 0.6):
+                np.testing.assert_array_equal(greedy_match(errors, valid, threshold),
+                                              _greedy_by_rows(errors, valid, threshold))
