@@ -113,13 +113,12 @@ train: data
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 \
 		--out $(TRAIN_RUN)_smooth --install methods/corr2distrib/weights/synth-cpu.pt
 
-# The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %; 30,000 steps, about
-# four hours on one core: 0.48 s per step measured), the run that is to replace the bundled weights. Its first
-# 9,000 steps were trained in one sitting (`--preset cpu`, stopped there); their weights are committed
-# (TRAIN64_START, without the optimiser state, under 10 MB). This target continues from them for the other
-# 21,000 steps with a schedule of its own that follows the first run's: lr 4e-3 (the cosine's value at step
-# 9,000), cosine to 0, the smoothness term from step 15,000 of 21,000 (24,000 of 30,000), seed 1 (new batches
-# and crops). Resumable.
+# The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %), the run meant to replace
+# the bundled weights: 16,000 steps in all. Its first 9,000 steps were trained in one sitting (`--preset cpu`, a
+# 30,000-step schedule stopped there); their weights are committed (TRAIN64_START, without the optimiser state,
+# under 10 MB). This target continues from them for 7,000 steps with a schedule of its own: lr 4e-3 (the first
+# schedule's value at step 9,000), cosine to 0, the smoothness term from step 3,800 of 7,000 (12,800 of 16,000),
+# seed 1 (new batches and crops). About 0.85 s per step on one core with the other core busy (100 min). Resumable.
 TRAIN64_RUN := results/train/corr2distrib_synth_cpu64
 TRAIN64_START := methods/corr2distrib/weights/synth-cpu64-step9000.pt
 train-cpu64: data

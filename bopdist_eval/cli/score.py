@@ -13,9 +13,11 @@ import pandas as pd
 
 from bopdist_eval.cli.common import (WIDTH, CommandError, add_gt_argument, add_location_arguments, add_strict_arguments,
                                      open_dataset, print_lines, table_lines, warn)
+from bopdist_eval.evaluate.bop19 import Bop19Params
 from bopdist_eval.evaluate.runner import (ResultName, compare_gt_sources, leaderboard, scan_results_paths,
                                           write_outputs)
 from bopdist_eval.gt import DistribGT, GlobalSymmetryGT, default_gt_source, models_info_with_found_symmetries
+from bopdist_eval.metrics.vsd import vsd_delta
 
 #: The old spellings, still accepted with a warning line: --protocol bopdistrib, --gt bopdistrib.
 _LEGACY_COMPARE = "bopdistrib"
@@ -142,6 +144,13 @@ def _print_bop19(score, per_object: bool) -> None:
     targets = score.metrics["mssd"].targets_count if "mssd" in score.metrics else ""
     _print_heading(score.name, f"GT: {score.gt}, {targets} targets, skipped rows: {score.skipped_rows}")
     print_lines(table_lines(score.summary(), float_format=lambda v: f"{v:.4f}"))
+    if score.params.vsd != "off":
+        vsd = score.metrics.get("vsd")
+        if vsd is not None:
+            print(f"VSD: delta {vsd.delta:g} mm, tau {vsd.taus[0]:g}..{vsd.taus[-1]:g} x diameter (recall per "
+                  f"theta: mean over tau),\n     {vsd.targets_count} targets in the {vsd.images_with_depth} of "
+                  f"{vsd.images} images with depth")
+        print(score.ar_definition())
     if per_object:
         for name, metric in score.metrics.items():
             print(f"\nper object, {name.upper()}:")
@@ -295,6 +304,7 @@ def run(args) -> int:
     for dataset_name, split, group, dataset, gt_sources in opened:
         group_scores, comparison = compare_gt_sources(
             group, dataset, gt_sources, protocol, args.strict, progress=not args.quiet,
+            bop19_params=Bop19Params(vsd="auto", vsd_delta=vsd_delta(dataset_name)),  # VSD where there is depth
             distribution_params=DistributionParams(weighted=getattr(args, "weighted", False)))
         for label, found in group_scores.items():
             scores_by_gt.setdefault(label, []).extend(found)

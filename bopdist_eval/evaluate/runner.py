@@ -122,13 +122,14 @@ def compare_gt_sources(paths, dataset: BopDataset, gt_sources: dict, protocol: s
     for path in tqdm(list(paths), desc=f"scoring ({protocol})", unit="file", disable=not progress):
         results = read_results(path, strict=strict, known_obj_ids=set(dataset.obj_ids))
         problem = check_target_rows(results, dataset, strict, targets)  # strict: error; lenient: the scores' issue
+        vsd_cache = {}  # VSD does not depend on the GT source: rendered once per file
         for label, gt_source in gt_sources.items():
             if protocol == "bop24":
                 scores_by_gt[label].append(score_bop24(results, dataset, gt_source, bop24_params,
                                                        target_problem=problem))
             elif protocol == "bop19":
                 scores_by_gt[label].append(score_bop19(results, dataset, gt_source, bop19_params,
-                                                       target_problem=problem))
+                                                       target_problem=problem, vsd_cache=vsd_cache))
             else:
                 scores_by_gt[label].append(score_distribution(results, dataset, gt_source, distribution_params,
                                                               target_problem=problem))
@@ -143,7 +144,7 @@ def side_by_side(scores_by_gt: dict) -> pd.DataFrame:
         board = leaderboard(scores_by_gt[label])
         if board.empty or "bop24_mAP" in board:  # BOP'24 scores are under one GT only
             return board
-        keep = ["method", "rank", "AR", "AR_MSSD", "AR_MSPD"] if "AR" in board else \
+        keep = ["method", "rank", "AR", "AR_MSSD", "AR_MSPD", "AR_VSD"] if "AR" in board else \
             ["method", "rank", "P_MPD", "R_MPD", "P_MSD", "R_MSD", "rank_score"]
         board = board[[c for c in keep if c in board]].set_index("method")
         frames.append(board.add_suffix(f" [{label}]"))

@@ -24,6 +24,22 @@ class TargetImage:
     inst_counts: dict[int, int]
 
 
+def _image_gts(dataset: BopDataset, scene_id: int, im_id: int, needed_for: str) -> tuple[tuple, np.ndarray]:
+    """(GT instances of a target image, their visib_fract): a target image without GT or a GT without
+    visib_fract is the dataset's error (``needed_for`` says why visib_fract matters)."""
+    scene = dataset.scene_gt(scene_id)
+    if im_id not in scene:
+        raise DataFileError(f"{dataset.targets_path}: scene {scene_id}, image {im_id} has no GT in scene_gt.json")
+    gts = tuple(scene[im_id])
+    visib = np.array([g.visib_fract for g in gts])
+    if np.isnan(visib).any():
+        raise DataFileError(
+            f"{dataset.scene_path(scene_id) / 'scene_gt_info.json'}: visib_fract missing for image {im_id}"
+            f" (needed {needed_for}; run `bopdist gt-info` to compute it)"
+        )
+    return gts, visib
+
+
 def target_images(dataset: BopDataset, visib_gt_min: float = -1.0) -> list[TargetImage]:
     """The dataset's target images in targets-file order, with valid GTs selected as BOP'19."""
     by_image: dict[tuple[int, int], dict[int, int]] = {}
@@ -31,16 +47,7 @@ def target_images(dataset: BopDataset, visib_gt_min: float = -1.0) -> list[Targe
         by_image.setdefault((target.scene_id, target.im_id), {})[target.obj_id] = target.inst_count
     images = []
     for (scene_id, im_id), inst_counts in by_image.items():
-        scene = dataset.scene_gt(scene_id)
-        if im_id not in scene:
-            raise DataFileError(f"{dataset.targets_path}: scene {scene_id}, image {im_id} has no GT in scene_gt.json")
-        gts = tuple(scene[im_id])
-        visib = np.array([g.visib_fract for g in gts])
-        if np.isnan(visib).any():
-            raise DataFileError(
-                f"{dataset.scene_path(scene_id) / 'scene_gt_info.json'}: visib_fract missing for image {im_id}"
-                " (needed to choose the valid GTs; run `bopdist gt-info` to compute it)"
-            )
+        gts, visib = _image_gts(dataset, scene_id, im_id, "to choose the valid GTs")
         valid = select_valid_gts(visib, np.array([g.obj_id for g in gts]), inst_counts, visib_gt_min)
         images.append(TargetImage(scene_id, im_id, gts, valid, inst_counts))
     return images
@@ -53,16 +60,7 @@ def detection_images(dataset: BopDataset, visib_gt_min: float = 0.1) -> list[Tar
     GT with its number of instances (visible or not), in the order the GT first names them."""
     images = []
     for scene_id, im_id in dataset.image_targets:
-        scene = dataset.scene_gt(scene_id)
-        if im_id not in scene:
-            raise DataFileError(f"{dataset.targets_path}: scene {scene_id}, image {im_id} has no GT in scene_gt.json")
-        gts = tuple(scene[im_id])
-        visib = np.array([g.visib_fract for g in gts])
-        if np.isnan(visib).any():
-            raise DataFileError(
-                f"{dataset.scene_path(scene_id) / 'scene_gt_info.json'}: visib_fract missing for image {im_id}"
-                " (needed to tell the GT instances to ignore; run `bopdist gt-info` to compute it)"
-            )
+        gts, visib = _image_gts(dataset, scene_id, im_id, "to tell the GT instances to ignore")
         inst_counts: dict[int, int] = {}
         for g in gts:
             inst_counts[g.obj_id] = inst_counts.get(g.obj_id, 0) + 1
