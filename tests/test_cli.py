@@ -634,3 +634,14 @@ def test_score_bop24_one_file_and_its_refusals(tmp_path, capsys):
     # Without --targets the protocol reads test_targets_bop24.json, absent here: one line, exit 2.
     assert _kit_score(tmp_path, submission, "--protocol", "bop24") == 2
     assert capsys.readouterr().err.strip().endswith("test_targets_bop24.json: file not found")
+
+
+def test_score_vsd_off_leaves_vsd_out(annotated_tiny, capsys):
+    """On a split with depth `bopdist score` adds VSD (auto); --vsd off scores MSSD and MSPD only."""
+    root, _ = annotated_tiny
+    submission = str(root / "subs" / "gt_synth-test.csv")
+    bop = ["--bop-path", str(root / "bop"), "--gt", "bop", "--quiet"]
+    assert main(["score", submission, *bop, "--vsd", "off", "--out", str(root / "novsd.json")]) == 0
+    assert "VSD" not in capsys.readouterr().out
+    written = json.loads((root / "novsd.json").read_text())
+    assert "vsd" not in written and written["AR"] == pytest.approx(1.0)

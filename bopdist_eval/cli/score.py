@@ -56,6 +56,10 @@ def add_parser(commands) -> None:
                             "under --gt's GT)")
     score.add_argument("--per-object", action="store_true",
                        help="also print the per-object recalls (bop24: the per-object APs)")
+    score.add_argument("--vsd", choices=["auto", "off"], default="auto",
+                       help="bop19: auto computes VSD on the target images that have test depth images (it renders "
+                            "the models: EGL) and AR = mean(AR_VSD, AR_MSSD, AR_MSPD); off scores MSSD and MSPD only, "
+                            "AR = their mean, as `bopdist eval` and the Python API's default (default: %(default)s)")
     score.set_defaults(run=run, protocol_name="bop19")
 
     distrib = commands.add_parser("score-distrib", help="distribution precision/recall (MPD/MSD)",
@@ -304,7 +308,7 @@ def run(args) -> int:
     for dataset_name, split, group, dataset, gt_sources in opened:
         group_scores, comparison = compare_gt_sources(
             group, dataset, gt_sources, protocol, args.strict, progress=not args.quiet,
-            bop19_params=Bop19Params(vsd="auto", vsd_delta=vsd_delta(dataset_name)),  # VSD where there is depth
+            bop19_params=Bop19Params(vsd=getattr(args, "vsd", "off"), vsd_delta=vsd_delta(dataset_name)),
             distribution_params=DistributionParams(weighted=getattr(args, "weighted", False)))
         for label, found in group_scores.items():
             scores_by_gt.setdefault(label, []).extend(found)

@@ -81,8 +81,12 @@ def load_test_depth(dataset: BopDataset, scene_id: int, im_id: int, size: tuple[
         raise DataFileError(f"{path}: depth image is {raw.shape[1]}x{raw.shape[0]}, the images "
                             f"{size[0]}x{size[1]}")
     camera = dataset.scene_camera(scene_id).get(im_id, {})
+    if "depth_scale" not in camera:
+        # BOP depth PNGs are in units of depth_scale mm (T-LESS: 0.1): guessing 1 would be a silent wrong VSD.
+        raise DataFileError(f"{dataset.scene_path(scene_id) / 'scene_camera.json'}: image {im_id} has no "
+                            "depth_scale (needed to read its depth image in mm)")
     # In float32, as the reference (inout.load_depth, then depth_im *= depth_scale).
-    return raw.astype(np.float32) * np.float32(camera.get("depth_scale", 1.0))
+    return raw.astype(np.float32) * np.float32(camera["depth_scale"])
 
 
 NEAR, FAR = 10.0, 10000.0  # the renderer's clipping depths (mm)
@@ -93,10 +97,15 @@ def _projected_window(vertices: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.
     """The image pixels that can hold the posed model's silhouette (covered pixel centres lie in the
     convex hull of the projected vertices; one pixel of margin), None when none can. The whole image
     when a vertex lies at or behind the near plane."""
-    camera = vertices @ np.asarray(R).T + np.asarray(t)
-    if np.any(camera[:, 2] <= NEAR):
-        return PixelWindow(0, 0, width, height)
-    uv = project_points(K, camera)
+    with np.errstate(over="ignore", invalid="ignore"):  # an absurd t (~1e305) is just far
+        camera = vertices @ np.asarray(R).T + np.asarray(t)
+        if not np.isfinite(camera).all() or np.all(camera[:, 2] >= FAR):
+            return None  # beyond the far plane (or not a number): nothing renders
+        if np.any(camera[:, 2] <= NEAR):
+            return PixelWindow(0, 0, width, height)
+        uv = project_points(K, camera)
+    if not np.isfinite(uv).all():
+        return None
     x0, y0 = max(int(np.floor(uv[:, 0].min())) - 1, 0), max(int(np.floor(uv[:, 1].min())) - 1, 0)
     x1, y1 = min(int(np.ceil(uv[:, 0].max())) + 2, width), min(int(np.ceil(uv[:, 1].max())) + 2, height)
     if x1 <= x0 or y1 <= y0:

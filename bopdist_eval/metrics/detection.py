@@ -52,10 +52,12 @@ def top_per_image(image_index: np.ndarray, scores: np.ndarray, limit: int) -> np
 
 
 def reference_gt_order(gt_ids: np.ndarray) -> np.ndarray:
-    """The order in which the reference's matching visits an image's GT instances of one object:
-    by gt_id as text ("0" < "10" < "2"; its error files are JSON objects written with sorted keys).
-    Only equal errors below the threshold make this order matter. Returns indices into gt_ids."""
-    return np.array(sorted(range(len(gt_ids)), key=lambda index: str(int(gt_ids[index]))), dtype=np.int64)
+    """The order in which the reference's matching visits an image's GT instances of one object: by
+    gt_id (its error files hold each estimate's errors as a JSON object keyed by the integer gt_id,
+    written by ``json.dumps(..., sort_keys=True)``, which sorts integer keys numerically, and read back
+    in file order). Only equal errors below the threshold make this order matter. Returns indices
+    into gt_ids."""
+    return np.argsort(np.asarray(gt_ids), kind="stable").astype(np.int64)
 
 
 def match_estimates(errors: np.ndarray, threshold: float, gt_order: np.ndarray | None = None) -> np.ndarray:

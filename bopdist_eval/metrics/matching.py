@@ -79,7 +79,8 @@ def matched_counts(errors: np.ndarray, valid: np.ndarray, thresholds) -> np.ndar
     if errors.shape[0] == 0 or len(columns) == 0:
         return np.zeros(len(thresholds), dtype=np.int64)
     if errors.shape[0] == 1 or len(columns) == 1:
-        nearest = errors[:, columns].min()
+        chosen = errors[:, columns]
+        nearest = np.where(np.isnan(chosen), np.inf, chosen).min()  # NaN is never below θ (as greedy_match)
         return (nearest < thresholds).astype(np.int64)
     return np.array([int(((greedy_match(errors, valid, threshold) >= 0) & valid).sum()) for threshold in thresholds],
                     dtype=np.int64)

@@ -561,6 +561,12 @@ def pair_minima(metric: str, geometry: ModelGeometry, a: PoseSet, b: PoseSet, ro
     if metric == "mpd" and (K_a is None or K_b is None):
         raise ValueError("MPD needs the camera matrix of every pose (K_a, K_b)")
     rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    if metric == "mpd":
+        K_a, K_b = np.asarray(K_a, dtype=np.float64), np.asarray(K_b, dtype=np.float64)
+        if K_a.shape != (len(a), 3, 3) or K_b.shape != (len(b), 3, 3):
+            raise ValueError(f"K_a {K_a.shape} and K_b {K_b.shape}: expected one (3, 3) camera per pose")
+        if not np.array_equal(K_a[rows], K_b[cols]):  # the bounds use each pose's camera, the exact value K_a's
+            raise ValueError("a pair's two poses have different cameras")
     segments = np.asarray(segments, dtype=np.int64)
     minima = np.full(count, np.inf)
     if len(rows) == 0:

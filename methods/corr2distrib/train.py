@@ -137,8 +137,8 @@ class TrainConfig:
 
 PRESETS = {
     # 64 px, x0.25 UNet with 32-channel thin levels, per-object output channels, 8 SIRENs of width 128:
-    # 0.48 s per step of 16 crops on one core (measured; the review estimated 0.34 s, half a 96 px
-    # step). Key frames are free for the first 80 % of the run, then smoothed. (The pooled frame path,
+    # 0.48 s per step of 16 crops on one core in a short measurement, 0.81 s over a 7,000-step run with
+    # the other core busy (the review estimated 0.34 s, half a 96 px step). Key frames are free for the first 80 % of the run, then smoothed. (The pooled frame path,
     # global_frame, is off: not better after 1,200 steps, and with 8 separate object heads much worse.)
     "cpu": TrainConfig(crop_size=64, object_heads=True, steps=30000, frame_smooth_weight=1.0,
                        frame_smooth_start=0.8),

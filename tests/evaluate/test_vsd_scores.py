@@ -191,6 +191,16 @@ def test_vsd_matches_a_brute_force_on_ray_cast_depth(box_dataset, seed):
         assert 0.0 < expected[-1] < 1.0  # a partial overlap: neither trivial answer
 
 
+def test_an_absurd_estimate_on_the_gts_viewing_ray_is_just_wrong(box_dataset):
+    """t ~ 1e305 along the GT's ray passes the sphere-projection test (same projected centre) but lies
+    beyond the far plane and overflows a projection: nothing renders, e = 1 (no crash, no warning)."""
+    obj, R, t = GT_POSES[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        score = score_bop19(box_results([(1, R, t * 1e305), GT_POSES[1]]), box_dataset, params=AUTO)
+    assert box_vsd(score).tolist() == [1.0] * 10
+
+
 def test_depth_for_some_scenes_only_is_a_warning_and_vsd_covers_those(tmp_path):
     if renderer_unavailable():
         pytest.skip(renderer_unavailable())

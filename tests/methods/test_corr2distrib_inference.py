@@ -297,6 +297,26 @@ def test_splatted_zbuffer_hides_points_behind_a_neighbouring_front_point():
     assert splat.tolist() == [0, 2]
 
 
+@pytest.mark.parametrize("radius", [0, 1, 2, 3])
+def test_zbuffer_of_several_poses_at_once_is_each_poses_own(radius):
+    """All poses share one stacked z-buffer (and one erosion for the splat): a pose's points never
+    occlude another's, so the result is each pose's single-pose result, concatenated."""
+    rng = np.random.default_rng(radius)
+    K = np.array([[60.0, 0.0, 15.5], [0.0, 60.0, 15.5], [0.0, 0.0, 1.0]])
+    model_points = rng.normal(size=(400, 3)) * [20.0, 15.0, 10.0]
+    R = random_rotations(5, rng)
+    t = np.column_stack([rng.normal(0, 8, 5), rng.normal(0, 8, 5), rng.uniform(150, 260, 5)])
+    tolerance = rng.uniform(0.5, 3.0, 5)
+    together = visible_projections(model_points, R, t, K, 32, 32, tolerance, radius)
+    alone = [visible_projections(model_points, R[k:k + 1], t[k:k + 1], K, 32, 32, tolerance[k:k + 1], radius)
+             for k in range(5)]
+    expected = [np.concatenate([a[0] + k for k, a in enumerate(alone)]), np.concatenate([a[1] for a in alone]),
+                np.concatenate([a[2] for a in alone])]
+    assert 0 < len(together[0]) < 5 * len(model_points)
+    for got, want in zip(together, expected):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_scores_are_the_mean_log_likelihood_and_mask_over_visible_points():
     K = np.array([[10.0, 0.0, 2.0], [0.0, 10.0, 2.0], [0.0, 0.0, 1.0]])
     model_points = np.array([[0.0, 0.0, 10.0], [0.0, 0.0, 20.0], [1.0, 0.0, 10.0]])

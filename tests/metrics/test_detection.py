@@ -26,8 +26,8 @@ def test_each_image_keeps_its_best_rows_over_all_its_objects_ties_in_file_order(
     assert top_per_image(np.zeros(0, int), np.zeros(0), 5).tolist() == []
 
 
-def test_gt_instances_are_visited_in_the_order_of_their_ids_as_text():
-    assert reference_gt_order(np.array([2, 10, 1])).tolist() == [2, 1, 0]  # "1" < "10" < "2"
+def test_gt_instances_are_visited_in_the_order_of_their_ids():
+    assert reference_gt_order(np.array([2, 10, 1])).tolist() == [2, 0, 1]  # 1 < 2 < 10, as json.dumps sorts ints
 
 
 def test_greedy_matching_takes_the_best_unmatched_gt_strictly_below_the_threshold():

@@ -116,9 +116,11 @@ def test_pair_minima_equal_the_exact_minima_per_segment(cloud, metric):
     np.testing.assert_array_equal(got[below], true_min[below])
     assert np.all(got[~below] >= cutoff) and np.isinf(got[-1])
     assert pairs.bounded == len(rows) and below.sum() <= pairs.exact < len(rows)
-    if metric == "mpd":  # MPD without the cameras is refused
+    if metric == "mpd":  # MPD without the cameras, or with a pair whose poses' cameras differ, is refused
         with pytest.raises(ValueError, match="camera"):
             pair_minima(metric, cloud, a, b, rows, cols, segments, count, cutoff)
+        with pytest.raises(ValueError, match="different cameras"):
+            pair_minima(metric, cloud, a, b, rows, cols, segments, count, cutoff, K_a, cameras[(image_of_b + 1) % 5])
 
 
 def test_pruning_skips_far_pairs(cloud):
