@@ -46,6 +46,8 @@ $(VENV)/.installed: pyproject.toml
 	# torch first, pinned: this version's CPU wheel is local; an unpinned torch pulls a 5 GB CUDA build.
 	$(PIP) install -q torch==2.13.0
 	$(PIP) install -q -e '.[test,cluster]'
+	# The pose-distance kernels (numba), compiled once into numba's cache: no scoring run waits for them.
+	$(PY) -c "from bopdist_eval.metrics.pose_distances import compile_kernels; compile_kernels()"
 	touch $@
 
 test: install

@@ -13,6 +13,8 @@ The functions that prune return, beside their answer, how many pose pairs each s
 
 from __future__ import annotations
 
+import math
+import threading
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -27,8 +29,6 @@ _CHUNK_ELEMENTS = 262144
 # Relative safety margin when comparing a lower bound with a cutoff or another bound: both
 # are computed in floating point, the margin makes pruning immune to last-bit differences.
 _MARGIN = 1e-9
-# Vertex-pair budget per block of the float32 MPD bounds (per buffer: 2 * 4 bytes per element).
-_PAIR_ELEMENTS = 65536
 # Largest |coordinate| (mm or pixels) a pose may give for the float32 bounds: their squares and
 # sums stay far from float32 overflow (3.4e38), so the rounding allowances hold. A pose beyond it
 # (a finite but absurd t in a submission, a point at depth ~0) gets float64 bounds, or none
@@ -40,6 +40,14 @@ _FLOAT32_LIMIT = 1e15
 _ROBUST_CENTRE_ABOVE = 1e6
 # Relative allowance of the float64 bounds for such poses (many times the float64 rounding).
 _FLOAT64_ALLOWANCE = 1e-12
+
+
+def _kernels():
+    """:mod:`bopdist_eval.metrics.kernels`, imported on first use: numba takes ~1 s to import,
+    which commands that never compute a distance should not wait for."""
+    from bopdist_eval.metrics import kernels
+
+    return kernels
 
 
 def _chunks(pair_count: int, point_count: int):
@@ -79,27 +87,10 @@ def surface_distance_bounds(R_a, t_a, R_b, t_b, vertices_T32: np.ndarray, scale:
     displacement may leave float32's safe range (|dt| or |A| x beyond ``_FLOAT32_LIMIT``) get no
     bound: lower 0, upper inf.
     """
-    A = R_a - R_b
-    shift = t_a - t_b
-    lower, upper = np.empty(len(A)), np.empty(len(A))
-    with np.errstate(invalid="ignore"):
-        safe = (np.abs(shift).max(axis=1, initial=0.0) + np.abs(A).sum(axis=2).max(axis=1, initial=0.0) * scale
-                <= _FLOAT32_LIMIT)
-    if not safe.all():
-        lower[~safe], upper[~safe] = 0.0, np.inf
-        if safe.any():
-            lower[safe], upper[safe] = surface_distance_bounds(R_a[safe], t_a[safe], R_b[safe], t_b[safe],
-                                                               vertices_T32, scale)
-        return lower, upper
-    for chunk in _chunks(len(A), vertices_T32.shape[1]):
-        offsets = np.matmul(A[chunk].astype(np.float32), vertices_T32)
-        offsets += shift[chunk].astype(np.float32)[:, :, None]
-        np.square(offsets, out=offsets)
-        value = np.sqrt((offsets[:, 0] + offsets[:, 1] + offsets[:, 2]).max(axis=1)).astype(np.float64)
-        error = 8 * _EPS32 * (np.abs(A[chunk]).sum(axis=2) * scale + np.abs(shift[chunk]))  # (k, 3)
-        error = np.sqrt(np.square(error).sum(axis=1))
-        lower[chunk] = np.maximum(value * (1 - 1e-6) - error, 0.0)
-        upper[chunk] = value * (1 + 1e-6) + error + 1e-12
+    lower, upper = np.empty(len(R_a)), np.empty(len(R_a))
+    as64 = [np.ascontiguousarray(x, dtype=np.float64) for x in (R_a, t_a, R_b, t_b)]
+    _kernels().surface_bounds(*as64, np.ascontiguousarray(vertices_T32, dtype=np.float32), float(scale),
+                              _FLOAT32_LIMIT, lower, upper)
     return lower, upper
 
 
@@ -129,26 +120,38 @@ def max_projective_distance(R_a, t_a, R_b, t_b, points, K) -> np.ndarray:
     """MPD: max_x ||pi_K(R_a x + t_a) - pi_K(R_b x + t_b)|| (pixels).
 
     R_a, R_b: (K, 3, 3); t_a, t_b: (K, 3); points: (P, 3) (all model points: MPD is not
-    convex in x); K: (3, 3), or one camera per pair (K, 3, 3). Returns (K,). A pair whose projections float64 cannot compute (a
-    point at depth 0, an overflow from an absurd t: NaN) is infinitely far (inf), never NaN.
+    convex in x); K: (3, 3), or one camera per pair (K, 3, 3). Returns (K,). In float64, each
+    homogeneous coordinate as (K R) x + K t (:func:`~bopdist_eval.metrics.kernels.projective_distances`).
+    A pair whose projections float64 cannot compute (a point at depth 0, an overflow from an
+    absurd t: NaN) is infinitely far (inf), never NaN.
     """
-    R_a, t_a, R_b, t_b = (np.asarray(a, dtype=np.float64) for a in (R_a, t_a, R_b, t_b))
+    R_a, t_a, R_b, t_b = (np.ascontiguousarray(a, dtype=np.float64) for a in (R_a, t_a, R_b, t_b))
     K = np.asarray(K, dtype=np.float64)
+    cameras = np.ascontiguousarray(np.broadcast_to(K, (len(R_a), 3, 3)))
     points_T = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)
     out = np.empty(len(R_a))
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        for chunk in _chunks(len(R_a), 2 * len(points_T[0])):
-            camera = K if K.ndim == 2 else K[chunk]
-            image_a, _ = _image_coordinates(R_a[chunk], t_a[chunk], points_T, camera)
-            image_b, _ = _image_coordinates(R_b[chunk], t_b[chunk], points_T, camera)
-            image_a -= image_b
-            np.square(image_a, out=image_a)
-            out[chunk] = np.sqrt(image_a.sum(axis=1).max(axis=1))
-    out[np.isnan(out)] = np.inf
+    _kernels().projective_distances(R_a, t_a, R_b, t_b, points_T, cameras, out)
     return out
 
 
 _EPS32 = float(np.finfo(np.float32).eps)
+
+
+class _Arena(threading.local):
+    """Per-thread float32 buffers by name, grown as needed and kept: see :class:`VertexProjections`."""
+
+    def __init__(self):
+        self.buffers: dict[tuple[str, str], np.ndarray] = {}
+
+    def array(self, name: tuple[str, str], shape: tuple[int, ...]) -> np.ndarray:
+        size = math.prod(shape)
+        buffer = self.buffers.get(name)
+        if buffer is None or len(buffer) < size:
+            buffer = self.buffers[name] = np.empty(size, dtype=np.float32)
+        return buffer[:size].reshape(shape)
+
+
+_ARENA = _Arena()
 
 
 class VertexProjections:
@@ -163,8 +166,12 @@ class VertexProjections:
     safe range (an absurd t) has ``pixel_error`` inf: its bounds are lower 0, upper inf.
     """
 
-    def __init__(self, poses: "PoseSet", vertices: np.ndarray, starts: np.ndarray, K: np.ndarray):
-        self.poses, self.K, self.starts = poses, K, np.asarray(starts, dtype=np.int64)
+    def __init__(self, poses: "PoseSet", vertices: np.ndarray, starts: np.ndarray, K: np.ndarray,
+                 arena: str | None = None):
+        self.poses, self.K = poses, np.ascontiguousarray(K, dtype=np.float64)
+        self.starts = np.ascontiguousarray(starts, dtype=np.int64)
+        # The compiled kernels take C-contiguous float64 (one machine-code version for all callers).
+        self._R, self._t = (np.ascontiguousarray(x, dtype=np.float64) for x in (poses.R, poses.t))
         vertices = np.asarray(vertices, dtype=np.float64)
         # Homogeneous vertices (4, V): K (R x + t) is one float32 product [K R | K t] (x; 1).
         self.vertices_T = np.ones((4, len(vertices)), dtype=np.float32)
@@ -172,75 +179,32 @@ class VertexProjections:
         self.size = len(vertices)
         self.vertex_scale = float(np.abs(vertices).max()) if len(vertices) else 0.0
         count = len(poses)
-        self._allocate(0)
+        # Storage for every pose (rows in order of first use: pose k's are slot[k], -1 not yet), so
+        # that each block is written in place into contiguous rows. From the thread's arena when a
+        # name is given: pages a previous call touched, not fresh ones (first touches cost more than
+        # the projections); the arena's rows are then this object's until the next one of that name.
+        clusters = len(self.starts)
+        layout = {"pixels": (count, 2, self.size), "depths": (count, self.size), "box_low": (count, 2, clusters),
+                  "box_high": (count, 2, clusters)}
+        for name, shape in layout.items():
+            array = np.empty(shape, dtype=np.float32) if arena is None else _ARENA.array((arena, name), shape)
+            setattr(self, name, array)
         self.pixel_error = np.empty(count)
         self.depth_error = np.empty(count)
-        # Projections are stored in order of first use: pose k's rows are slot[k] (-1: not yet),
-        # so that each block is written in place into contiguous rows; storage grows as needed.
         self.slot = np.full(count, -1, dtype=np.int64)
         self.used = 0
-
-    def _allocate(self, capacity: int) -> None:
-        size, clusters = self.size, len(self.starts)
-        grown = {"pixels": ((2, size), np.float32), "depths": ((size,), np.float32),
-                 "box_low": ((2, clusters), np.float32), "box_high": ((2, clusters), np.float32)}
-        for name, (shape, dtype) in grown.items():
-            array = np.empty((capacity,) + shape, dtype=dtype)
-            if hasattr(self, name):
-                array[: self.used] = getattr(self, name)[: self.used]
-            setattr(self, name, array)
 
     def ensure(self, indices: np.ndarray) -> None:
         todo = indices[self.slot[indices] < 0]
         if len(todo) == 0:
             return
-        todo = np.unique(todo)
-        if self.used + len(todo) > len(self.pixels):
-            self._allocate(min(len(self.poses), max(2 * len(self.pixels), self.used + len(todo))))
+        todo = np.unique(todo).astype(np.int64, copy=False)
         first = self.used
         self.slot[todo] = np.arange(first, first + len(todo))
         self.used += len(todo)
-        size, single = self.size, len(self.starts) == 1
-        KR = np.matmul(self.K, self.poses.R[todo])  # (n, 3, 3)
-        with np.errstate(over="ignore", invalid="ignore"):
-            Kt = self.poses.t[todo] @ self.K.T  # (n, 3)
-            safe = (np.abs(Kt).max(axis=1) + np.abs(KR).sum(axis=2).max(axis=1) * self.vertex_scale
-                    <= _FLOAT32_LIMIT)
-        affine = np.empty((len(todo), 3, 4), dtype=np.float32)
-        affine[:, :, :3] = KR
-        # Unsafe poses get a placeholder K t (the object 1 m ahead); their bounds are never used.
-        Kt = np.where(safe[:, None], Kt, 1000.0 * self.K[:, 2])
-        affine[:, :, 3] = Kt
-        depth_min = np.empty(len(todo), dtype=np.float32)
-        step = max(1, _PAIR_ELEMENTS // max(1, size))
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a vertex at depth 0: inf
-            for start in range(0, len(todo), step):
-                stop = min(start + step, len(todo))
-                rows, count = slice(first + start, first + stop), stop - start
-                homogeneous = np.matmul(affine[start:stop].reshape(3 * count, 4), self.vertices_T)
-                homogeneous = homogeneous.reshape(count, 3, size)
-                depths = self.depths[rows]
-                depths[...] = homogeneous[:, 2]
-                pixels = self.pixels[rows]
-                np.divide(homogeneous[:, :2], depths[:, None, :], out=pixels)
-                if single:
-                    np.min(pixels, axis=2, keepdims=True, out=self.box_low[rows])
-                    np.max(pixels, axis=2, keepdims=True, out=self.box_high[rows])
-                else:
-                    np.minimum.reduceat(pixels, self.starts, axis=2, out=self.box_low[rows])
-                    np.maximum.reduceat(pixels, self.starts, axis=2, out=self.box_high[rows])
-                np.min(depths, axis=1, out=depth_min[start:stop])
-        box_low, box_high = self.box_low[first: self.used], self.box_high[first: self.used]
-        # Rounding of K R, K t, the vertices and the 4-term products: each homogeneous
-        # coordinate is off by at most ~5 eps (sum_j |KR_ij| |x_j| + |Kt_i|); 8 eps is used.
-        delta = 8 * _EPS32 * (np.abs(KR).sum(axis=2) * self.vertex_scale + np.abs(Kt))  # (n, 3)
-        depth_min = depth_min.astype(np.float64) - delta[:, 2]
-        largest = np.maximum(-box_low.min(axis=(1, 2)), box_high.max(axis=(1, 2)))
-        largest = largest.astype(np.float64) * (1 + 4 * _EPS32)  # max |pixel coordinate|
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            error = (delta[:, :2].max(axis=1) + largest * delta[:, 2]) / depth_min + 2 * _EPS32 * largest
-            self.depth_error[todo] = np.where(safe, delta[:, 2] / depth_min + 2 * _EPS32, np.inf)
-        self.pixel_error[todo] = np.where((depth_min > 0) & safe, error, np.inf)
+        _kernels().project_poses(self._R, self._t, self.K, todo, first, self.vertices_T, self.starts,
+                                 self.vertex_scale, _FLOAT32_LIMIT, self.pixels, self.depths, self.box_low,
+                                 self.box_high, self.pixel_error, self.depth_error)
 
 
 def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjections, rows, cols):
@@ -257,69 +221,18 @@ def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjecti
     last row (0, 0, 1). The float32 evaluation is made safe by widening both bounds with the
     rounding error bounds of :class:`VertexProjections`.
     """
+    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
     proj_a.ensure(rows)
     proj_b.ensure(cols)
     usable = bool(np.array_equal(proj_a.K[2], [0.0, 0.0, 1.0]))
-    starts, size, count = proj_a.starts, proj_a.size, len(rows)
+    starts, count = proj_a.starts, len(rows)
     if count == 0:
         return np.empty(0), np.empty(0)
-    slots_a, slots_b = proj_a.slot[rows], proj_b.slot[cols]
-    # Per pair and cluster: the max pixel offset and the depth-ratio spread (k, C), float32.
-    per_cluster = np.empty((count, len(starts)), dtype=np.float32)
-    spread = np.empty_like(per_cluster)
-    step = max(1, _PAIR_ELEMENTS // max(1, size))
-    pixels_a = np.empty((min(step, count), 2, size), dtype=np.float32)
-    pixels_b, depths_a, depths_b = np.empty_like(pixels_a), np.empty_like(pixels_a[:, 0]), np.empty_like(pixels_a[:, 0])
-    single = len(starts) == 1
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for start in range(0, count, step):
-            stop = min(start + step, count)
-            slot_a, slot_b = slots_a[start:stop], slots_b[start:stop]
-            k = stop - start
-            # Gathers into reused buffers ("clip": the slots are valid; it avoids take's buffering).
-            offsets, other = pixels_a[:k], pixels_b[:k]
-            np.take(proj_a.pixels, slot_a, axis=0, out=offsets, mode="clip")
-            np.take(proj_b.pixels, slot_b, axis=0, out=other, mode="clip")
-            np.subtract(offsets, other, out=offsets)
-            np.square(offsets, out=offsets)
-            squared = other[:, 0]
-            np.add(offsets[:, 0], offsets[:, 1], out=squared)
-            ratio, depth_a = depths_b[:k], depths_a[:k]
-            np.take(proj_a.depths, slot_a, axis=0, out=depth_a, mode="clip")
-            np.take(proj_b.depths, slot_b, axis=0, out=ratio, mode="clip")
-            np.divide(ratio, depth_a, out=ratio)
-            if single:
-                np.max(squared, axis=1, out=per_cluster[start:stop, 0])
-                np.max(ratio, axis=1, out=spread[start:stop, 0])
-                np.min(ratio, axis=1, out=depth_a[:, 0])
-                np.divide(spread[start:stop, 0], depth_a[:, 0], out=spread[start:stop, 0])
-            else:
-                np.maximum.reduceat(squared, starts, axis=1, out=per_cluster[start:stop])
-                np.maximum.reduceat(ratio, starts, axis=1, out=spread[start:stop])
-                low = np.minimum.reduceat(ratio, starts, axis=1)
-                np.divide(spread[start:stop], low, out=spread[start:stop])
-        np.sqrt(per_cluster, out=per_cluster)
-        spread -= 1
-        box_a = proj_a.box_high[slots_a] - proj_a.box_low[slots_a]
-        box_b = proj_b.box_high[slots_b] - proj_b.box_low[slots_b]
-        diagonal_a = np.sqrt(np.square(box_a).sum(axis=1))
-        diagonal_b = np.sqrt(np.square(box_b).sum(axis=1))
-        radius = 0.5 * np.minimum(diagonal_a, diagonal_b)
-        bound = (per_cluster + spread * radius).max(axis=1).astype(np.float64)
-        largest = per_cluster.max(axis=1).astype(np.float64)
-        # Rounding allowances (float32 evaluation, real-arithmetic inequalities): the pixel
-        # offsets are off by at most 1.5 (e_a + e_b) (2-D, sqrt(2) < 1.5), the depth ratios
-        # relatively by d_a + d_b + eps, the remaining float32 operations relatively by ~1e-6.
-        pixel = 1.5 * (proj_a.pixel_error[rows] + proj_b.pixel_error[cols])
-        ratio_error = proj_a.depth_error[rows] + proj_b.depth_error[cols] + 4 * _EPS32
-        worst_spread = spread.max(axis=1).astype(np.float64)
-        worst_radius = radius.max(axis=1).astype(np.float64)
-        allowance = pixel * (1 + worst_spread) + 3 * ratio_error * (1 + worst_spread) * worst_radius
-        lower = np.maximum(largest * (1 - 1e-6) - pixel, 0.0)
-        upper = bound * (1 + 1e-6) + allowance + 1e-9
-    finite = np.isfinite(upper) & np.isfinite(lower)
-    lower = np.where(finite, lower, 0.0)
-    upper = np.where(finite & usable, upper, np.inf)
+    lower, upper = np.empty(count), np.empty(count)
+    _kernels().projective_bounds(proj_a.pixels, proj_a.depths, proj_a.box_low, proj_a.box_high,
+                                 proj_a.pixel_error, proj_a.depth_error, proj_a.slot[rows], rows, proj_b.pixels,
+                                 proj_b.depths, proj_b.box_low, proj_b.box_high, proj_b.pixel_error,
+                                 proj_b.depth_error, proj_b.slot[cols], cols, starts, usable, lower, upper)
     return lower, upper
 
 
@@ -434,30 +347,23 @@ class PoseDistance:
     def _float32_bound(coords_a: np.ndarray, coords_b: np.ndarray) -> np.ndarray:
         """Lower bounds (N, M) from probe coordinates (N, Q, D), (M, Q, D) within ``_FLOAT32_LIMIT``.
 
-        max_q ||a_q - b_q||^2 expanded as |a_q|^2 + |b_q|^2 - 2 a_q . b_q so that the cross
-        terms run as matrix products, in float32; coordinates are centred per probe point
-        first (on their mean, or on their median when some are beyond ``_ROBUST_CENTRE_ABOVE``,
-        so that a few far poses do not move the centre away from the others), and an allowance for the float32 rounding of each pair,
-        16 eps (max_q |a_q|^2 + max_q |b_q|^2), is subtracted, so the bound never exceeds the
-        true distance. (Per pair: a far pose weakens only its own bounds.)
+        max_q ||a_q - b_q||^2 from the differences in float32 (:func:`~bopdist_eval.metrics.kernels.probe_bounds`);
+        coordinates are centred per probe point first (on their mean, or on their median when some
+        are beyond ``_ROBUST_CENTRE_ABOVE``, so that a few far poses do not move the centre away
+        from the others), and an allowance for the float32 rounding of each pair, 16 eps
+        (max_q |a_q|^2 + max_q |b_q|^2), is subtracted, so the bound never exceeds the true
+        distance. (Per pair: a far pose weakens only its own bounds.)
         """
         centre = coords_a.mean(axis=0, keepdims=True)
         if np.abs(coords_a).max(initial=0.0) > _ROBUST_CENTRE_ABOVE:  # a far pose would drag the mean along
             centre = np.median(coords_a, axis=0, keepdims=True)
         coords_a, coords_b = coords_a - centre, coords_b - centre
-        norms_a = np.square(coords_a).sum(axis=2)  # (N, Q)
-        norms_b = np.square(coords_b).sum(axis=2)  # (M, Q)
-        coords_a, coords_b = coords_a.astype(np.float32), coords_b.astype(np.float32)
-        norms_a32, norms_b32 = norms_a.astype(np.float32), norms_b.astype(np.float32)
-        squared = np.full((len(coords_a), len(coords_b)), -np.inf, dtype=np.float32)
-        for q in range(coords_a.shape[1]):
-            term = coords_a[:, q] @ coords_b[:, q].T
-            term *= -2.0
-            term += norms_a32[:, q, None]
-            term += norms_b32[None, :, q]
-            np.maximum(squared, term, out=squared)
-        allowance = 16 * _EPS32 * (norms_a.max(axis=1)[:, None] + norms_b.max(axis=1)[None, :])
-        return np.sqrt(np.maximum(squared.astype(np.float64) - allowance, 0.0))
+        norms_a = np.square(coords_a).sum(axis=2).max(axis=1, initial=0.0)  # (N,)
+        norms_b = np.square(coords_b).sum(axis=2).max(axis=1, initial=0.0)  # (M,)
+        out = np.empty((len(coords_a), len(coords_b)))
+        _kernels().probe_bounds(np.ascontiguousarray(coords_a, np.float32),
+                                np.ascontiguousarray(coords_b.transpose(1, 2, 0), np.float32), norms_a, norms_b, out)
+        return out
 
     def exact(self, a: PoseSet, b: PoseSet, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Exact distances of the pairs (a[rows[k]], b[cols[k]]): (K,)."""
@@ -635,8 +541,8 @@ class NearestBins:
     vertices, then from the hulls of compact clusters (:func:`projective_distance_bounds`);
     for MSD, a float32 evaluation on the hull with its rounding bounds
     (:func:`surface_distance_bounds`); finally the exact float64 distance (MSD: on the hull,
-    MPD: on all points) where the bounds of a needed minimum still straddle a threshold. The bins equal those of the exact minima
-    (tests compare with unpruned evaluation).
+    MPD: on all points) where the bounds of a needed minimum still straddle a threshold. The
+    bins equal those of the exact minima (tests compare with unpruned evaluation).
     """
 
     def __init__(self, distance: PoseDistance, thresholds, normalise):
@@ -660,10 +566,11 @@ class NearestBins:
         if distance.metric == "mpd":
             geometry, K = distance.geometry, distance.K
             single = np.zeros(1, dtype=np.int64)
-            projections = {1: (VertexProjections(a, geometry.hull, single, K),
-                               VertexProjections(b, geometry.hull, single, K))}
+            projections = {1: (VertexProjections(a, geometry.hull, single, K, arena="hull a"),
+                               VertexProjections(b, geometry.hull, single, K, arena="hull b"))}
             vertices, starts = geometry.clusters
-            projections[2] = (VertexProjections(a, vertices, starts, K), VertexProjections(b, vertices, starts, K))
+            projections[2] = (VertexProjections(a, vertices, starts, K, arena="clusters a"),
+                              VertexProjections(b, vertices, starts, K, arena="clusters b"))
             stages = (("argmin", 1), ("candidates", 1), ("candidates", 2), ("candidates", 4))
         else:
             hull = np.asarray(distance.geometry.hull, dtype=np.float64)
@@ -715,3 +622,22 @@ class NearestBins:
             evaluate(mask, depth)
         return Bins(self._bins(lower.min(axis=1)), self._bins(lower.min(axis=0)),
                     PairCounts(bounded=lower.size, **counted))
+
+
+def compile_kernels() -> None:
+    """Compile the numba kernels (:mod:`bopdist_eval.metrics.kernels`) for the argument types
+    their callers pass, or load them from numba's cache: ``make install`` runs it once, so that
+    no scoring run waits for the compiler (tens of seconds the first time, ~1 s to load)."""
+    rng = np.random.default_rng(0)
+    geometry = ModelGeometry.from_points(rng.normal(size=(256, 3)) * [30.0, 20.0, 10.0], diameter=80.0)
+    K = np.array([[1000.0, 0.0, 320.0], [0.0, 1000.0, 240.0], [0.0, 0.0, 1.0]])
+    R = np.repeat(np.eye(3)[None], 6, axis=0)
+    t = np.array([0.0, 0.0, 700.0]) + rng.normal(size=(6, 3))
+    a, b = PoseSet(R[:3], t[:3]), PoseSet(R[3:], t[3:])
+    for metric in ("msd", "mpd"):
+        distance = PoseDistance(metric, geometry, K if metric == "mpd" else None)
+        NearestBins(distance, [0.01, 0.1, 10.0], lambda raw: raw)(a, b)
+        cameras = np.repeat(K[None], 3, axis=0)
+        pair_minima(metric, geometry, a, b, np.arange(3), np.arange(3), np.zeros(3, dtype=np.int64), 1, 100.0,
+                    cameras, cameras)
+    max_projective_distance(a.R, a.t, b.R, b.t, geometry.points, K)

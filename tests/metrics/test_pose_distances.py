@@ -5,7 +5,7 @@ from bopdist_eval.geometry.model_geometry import ModelGeometry
 from bopdist_eval.geometry.rotations import random_rotations, rotation_vector_to_matrix
 from bopdist_eval.metrics.pose_distances import (NearestBins, PairCounts, PoseDistance, PoseSet, VertexProjections,
                                                  max_projective_distance, max_surface_distance, pair_minima,
-                                                 projective_distance_bounds, threshold_bins)
+                                                 projective_distance_bounds, surface_distance_bounds, threshold_bins)
 
 K = np.array([[1075.0, 0.0, 360.0], [0.0, 1073.0, 270.0], [0.0, 0.0, 1.0]])
 
@@ -176,6 +176,67 @@ def test_projective_bounds_are_infinite_behind_the_camera():
     lower, upper = _projected_pairs(geometry, a, b, geometry.hull, np.zeros(1, dtype=np.int64),
                                     np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
     assert np.isinf(upper[0]) and lower[0] == 0.0
+
+
+def test_projective_bounds_of_a_vertex_exactly_at_depth_zero_are_no_bounds():
+    # A vertex on the camera plane (depth 0, its pixel 0 / 0 for a vertex on the optical axis): the
+    # kernels' reductions never see the NaN, and the pair has no bounds (0, inf), not NaN ones.
+    points = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 5.0], [0.0, 10.0, 5.0], [0.0, 0.0, 10.0], [5.0, 5.0, 5.0]])
+    geometry = ModelGeometry.from_points(points, diameter=20.0)
+    camera = np.array([[1000.0, 0.0, 0.0], [0.0, 1000.0, 0.0], [0.0, 0.0, 1.0]])  # principal point 0: u = 0 / 0
+    a = PoseSet(np.eye(3)[None], np.zeros((1, 3)))
+    b = PoseSet(np.eye(3)[None], np.array([[1.0, 0.0, 500.0]]))
+    zero = np.zeros(1, dtype=np.int64)
+    for first, second in ((a, b), (b, a)):
+        proj_a = VertexProjections(first, geometry.hull, zero, camera)
+        proj_b = VertexProjections(second, geometry.hull, zero, camera)
+        lower, upper = projective_distance_bounds(proj_a, proj_b, zero, zero)
+        assert lower[0] == 0.0 and upper[0] == np.inf
+        assert np.isinf(proj_a.pixel_error[0]) or np.isinf(proj_b.pixel_error[0])
+
+
+def test_surface_bounds_sandwich_the_msd():
+    rng = np.random.default_rng(11)
+    geometry = ModelGeometry.from_points(rng.normal(size=(3000, 3)) * [40.0, 25.0, 15.0], diameter=160.0)
+    hull = geometry.hull
+    hull_T32, scale = np.ascontiguousarray(hull.T.astype(np.float32)), float(np.abs(hull).max())
+    a = random_poses(rng, 400, spread=1.0)
+    noise = rotation_vector_to_matrix(rng.normal(size=(400, 3)) * np.repeat([1e-4, 0.02, 0.5, 3.0], 100)[:, None])
+    b = PoseSet(noise @ a.R, a.t + rng.normal(size=(400, 3)) * np.repeat([1e-3, 1.0, 10.0, 100.0], 100)[:, None])
+    lower, upper = surface_distance_bounds(a.R, a.t, b.R, b.t, hull_T32, scale)
+    exact = max_surface_distance(a.R, a.t, b.R, b.t, hull)
+    assert np.all(lower <= exact) and np.all(exact <= upper)
+    np.testing.assert_allclose(lower, exact, rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(upper, exact, rtol=1e-5, atol=1e-3)
+    # Beyond float32's safe range, a NaN pose, identical poses: (0, inf), (0, inf), (0, tiny).
+    t_b = b.t[:3].copy()
+    t_b[0], t_b[1] = [0.0, 0.0, 1e300], [np.nan, 0.0, 0.0]
+    t_b[2] = a.t[2]
+    R_b = b.R[:3].copy()
+    R_b[2] = a.R[2]
+    lower, upper = surface_distance_bounds(a.R[:3], a.t[:3], R_b, t_b, hull_T32, scale)
+    assert list(lower) == [0.0, 0.0, 0.0] and np.isinf(upper[:2]).all() and upper[2] < 1e-6
+
+
+def test_mpd_with_a_camera_per_pair_and_without_finite_projections():
+    rng = np.random.default_rng(12)
+    geometry = ModelGeometry.from_points(rng.normal(size=(300, 3)) * 30.0, diameter=150.0)
+    a, b = random_poses(rng, 20), random_poses(rng, 20)
+    cameras = np.repeat(K[None], 20, axis=0)
+    cameras[::2, 0, 0] *= 1.5  # a different focal length for every other pair
+    per_pair = max_projective_distance(a.R, a.t, b.R, b.t, geometry.points, cameras)
+    for k in range(20):
+        one = max_projective_distance(a.R[k:k + 1], a.t[k:k + 1], b.R[k:k + 1], b.t[k:k + 1], geometry.points,
+                                      cameras[k])
+        assert per_pair[k] == one[0]
+        assert per_pair[k] == pytest.approx(brute_mpd(a.R[k], a.t[k], b.R[k], b.t[k], geometry.points, cameras[k]),
+                                            rel=1e-12)
+    # A point at depth 0, a NaN pose, an overflowing one: infinitely far, never NaN.
+    t_a = a.t[:3].copy()
+    t_a[0] = [0.0, 0.0, -geometry.points[0] @ a.R[0][2]]  # point 0 exactly on the camera plane
+    t_a[1, 0], t_a[2] = np.nan, [1e308, 1e308, 1e308]
+    far = max_projective_distance(a.R[:3], t_a, b.R[:3], b.t[:3], geometry.points, K)
+    assert not np.isnan(far).any() and far[0] > 1e6 and np.isinf(far[1:]).all()
 
 
 def test_clusters_cover_every_point():

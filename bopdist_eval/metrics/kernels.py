@@ -1,0 +1,296 @@
+"""Compiled loops (numba) of the pose distances of :mod:`bopdist_eval.metrics.pose_distances`.
+
+The bounds' values that carry rounding allowances (vertex projections, pixel offsets, depth
+ratios, hull displacements) are computed here in float32 exactly as the allowances assume: each
+homogeneous coordinate or displacement a sum of products in float32, then one division or the
+squared norm in float32. Everything else (the allowances themselves, the bounds from the
+per-cluster values) is computed in float64, which is at least as accurate as the float32 the
+allowances were made for. Per pose or pose pair one pass over the vertices with its values in
+cache, instead of numpy's full-size temporaries and one call per operation. The exact MPD
+(:func:`projective_distances`) is float64 throughout.
+
+NaN: the element-wise loops replace it (0 / 0 for a vertex at depth 0) by inf, or -inf for a
+depth, before any reduction. A vertex's pixel or depth is NaN or infinite only for a pose with a
+vertex at depth <= 0 or a placeholder for an absurd pose, and such a pose has ``pixel_error``
+inf, which makes every bound with it (0, inf).
+
+Compiled on first use and cached (``cache=True``: numba keeps the machine code beside this file,
+or in the user's cache folder where that is not writable); ``make install`` compiles them
+(:func:`~bopdist_eval.metrics.pose_distances.compile_kernels`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_JIT = dict(nogil=True, cache=True, error_model="numpy", boundscheck=False)
+_EPS32 = float(np.finfo(np.float32).eps)
+
+
+@numba.njit(**_JIT)
+def _low_high(values, start, stop):
+    """(min, max) of values[start:stop] (float32, never NaN: the callers replace NaN by inf)."""
+    low, high = np.float32(np.inf), np.float32(-np.inf)
+    for v in range(start, stop):
+        low, high = min(low, values[v]), max(high, values[v])
+    return low, high
+
+
+@numba.njit(**_JIT)
+def project_poses(R, t, K, todo, first, vertices_T, starts, vertex_scale, limit, pixels, depths, box_low, box_high,
+                  pixel_error, depth_error):
+    """Vertices under poses R[todo[k]], t[todo[k]] into storage row first + k, with the rounding bounds.
+
+    R (N, 3, 3), t (N, 3), K (3, 3) float64; vertices_T (4, V) float32 homogeneous vertices (last row
+    1); starts (C,) int64 first vertex of each cluster; vertex_scale: max |vertex coordinate|;
+    limit: the float32 safe range (``_FLOAT32_LIMIT``). For pose p = todo[k], row r = first + k,
+    with h = [K R | K t] (x; 1) summed left to right in float32: pixels[r] (2, V) = (h_0 / h_2,
+    h_1 / h_2), depths[r] (V,) = h_2, box_low / box_high[r] (2, C) per cluster the pixels' minima
+    / maxima, and pixel_error[p] / depth_error[p] as documented in VertexProjections (an unsafe
+    pose is projected with K t = 1000 K e_z as a placeholder and gets inf).
+    """
+    size, clusters = vertices_T.shape[1], len(starts)
+    X, Y, Z, W = vertices_T[0], vertices_T[1], vertices_T[2], vertices_T[3]
+    KR = np.empty((3, 3))
+    Kt = np.empty(3)
+    delta = np.empty(3)
+    affine = np.empty((3, 4), dtype=np.float32)
+    for k in range(len(todo)):
+        p, r = todo[k], first + k
+        row_sum_max, shift_max = 0.0, 0.0
+        for i in range(3):
+            for j in range(3):
+                KR[i, j] = K[i, 0] * R[p, 0, j] + K[i, 1] * R[p, 1, j] + K[i, 2] * R[p, 2, j]
+            Kt[i] = t[p, 0] * K[i, 0] + t[p, 1] * K[i, 1] + t[p, 2] * K[i, 2]
+            row_sum_max = max(row_sum_max, abs(KR[i, 0]) + abs(KR[i, 1]) + abs(KR[i, 2]))
+            shift_max = max(shift_max, abs(Kt[i]))
+        # max() drops NaN: the sum of the entries keeps it (NaN or inf: not safe).
+        total = KR.sum() + Kt.sum()
+        safe = shift_max + row_sum_max * vertex_scale <= limit and math.isfinite(total)
+        for i in range(3):
+            if not safe:
+                Kt[i] = 1000.0 * K[i, 2]
+            for j in range(3):
+                affine[i, j] = KR[i, j]
+            affine[i, 3] = Kt[i]
+            # Rounding of K R, K t, the vertices and the 4-term products: each homogeneous
+            # coordinate is off by at most ~5 eps (sum_j |KR_ij| |x_j| + |Kt_i|); 8 eps is used.
+            delta[i] = 8 * _EPS32 * ((abs(KR[i, 0]) + abs(KR[i, 1]) + abs(KR[i, 2])) * vertex_scale + abs(Kt[i]))
+        a00, a01, a02, a03 = affine[0, 0], affine[0, 1], affine[0, 2], affine[0, 3]
+        a10, a11, a12, a13 = affine[1, 0], affine[1, 1], affine[1, 2], affine[1, 3]
+        a20, a21, a22, a23 = affine[2, 0], affine[2, 1], affine[2, 2], affine[2, 3]
+        u, q, d = pixels[r, 0], pixels[r, 1], depths[r]
+        inf = np.float32(np.inf)
+        for v in range(size):  # element-wise: vectorised
+            x, y, z, w = X[v], Y[v], Z[v], W[v]
+            h2 = a20 * x + a21 * y + a22 * z + a23 * w
+            pixel_u = (a00 * x + a01 * y + a02 * z + a03 * w) / h2
+            pixel_q = (a10 * x + a11 * y + a12 * z + a13 * w) / h2
+            # NaN (0 / 0: a vertex at depth 0) -> inf, a NaN depth -> -inf: the pose is unusable.
+            d[v] = h2 if h2 == h2 else -inf
+            u[v] = pixel_u if pixel_u == pixel_u else inf
+            q[v] = pixel_q if pixel_q == pixel_q else inf
+        lowest = np.float32(np.inf)
+        largest = np.float32(0.0)
+        for c in range(clusters):
+            stop = starts[c + 1] if c + 1 < clusters else size
+            low_u, high_u = _low_high(u, starts[c], stop)
+            low_q, high_q = _low_high(q, starts[c], stop)
+            lowest = min(lowest, _low_high(d, starts[c], stop)[0])
+            box_low[r, 0, c], box_low[r, 1, c] = low_u, low_q
+            box_high[r, 0, c], box_high[r, 1, c] = high_u, high_q
+            largest = max(largest, -low_u, -low_q, high_u, high_q)
+        depth_min = np.float64(lowest) - delta[2]
+        scale = np.float64(largest) * (1 + 4 * _EPS32)  # max |pixel coordinate|
+        if safe and depth_min > 0:
+            pixel_error[p] = (max(delta[0], delta[1]) + scale * delta[2]) / depth_min + 2 * _EPS32 * scale
+            depth_error[p] = delta[2] / depth_min + 2 * _EPS32
+        else:
+            pixel_error[p] = np.inf
+            depth_error[p] = delta[2] / depth_min + 2 * _EPS32 if safe else np.inf
+
+
+@numba.njit(**_JIT)
+def projective_bounds(pixels_a, depths_a, box_low_a, box_high_a, pixel_error_a, depth_error_a, slots_a, rows,
+                      pixels_b, depths_b, box_low_b, box_high_b, pixel_error_b, depth_error_b, slots_b, cols,
+                      starts, usable, lower, upper):
+    """MPD bounds of pose pairs from stored cluster-vertex projections (see projective_distance_bounds).
+
+    Pair k: pose rows[k] of a (storage row slots_a[k]) and cols[k] of b (slots_b[k]). Per cluster,
+    in float32: the largest squared pixel offset and the spread max / min of the depth ratios
+    depth_b / depth_a; then in float64 the bounds and their rounding allowances. Writes lower[k],
+    upper[k] ((0, inf) where they are not finite; upper inf unless ``usable``).
+    """
+    size, clusters = pixels_a.shape[2], len(starts)
+    squared = np.empty(size, dtype=np.float32)
+    ratio = np.empty(size, dtype=np.float32)
+    inf = np.float32(np.inf)
+    for k in range(len(slots_a)):
+        sa, sb = slots_a[k], slots_b[k]
+        ua, qa, da = pixels_a[sa, 0], pixels_a[sa, 1], depths_a[sa]
+        ub, qb, db = pixels_b[sb, 0], pixels_b[sb, 1], depths_b[sb]
+        for v in range(size):  # element-wise: vectorised
+            du = ua[v] - ub[v]
+            dq = qa[v] - qb[v]
+            offset = du * du + dq * dq
+            quotient = db[v] / da[v]
+            squared[v] = offset if offset == offset else inf  # NaN: an unusable pose
+            ratio[v] = quotient if quotient == quotient else inf
+        bound, largest, worst_spread, worst_radius = -np.inf, -np.inf, -np.inf, -np.inf
+        nan = False
+        for c in range(clusters):
+            stop = starts[c + 1] if c + 1 < clusters else size
+            offset = _low_high(squared, starts[c], stop)[1]
+            low, high = _low_high(ratio, starts[c], stop)
+            offset_c = math.sqrt(np.float64(offset))
+            spread = np.float64(high) / np.float64(low) - 1.0
+            wa = np.float64(box_high_a[sa, 0, c]) - np.float64(box_low_a[sa, 0, c])
+            ha = np.float64(box_high_a[sa, 1, c]) - np.float64(box_low_a[sa, 1, c])
+            wb = np.float64(box_high_b[sb, 0, c]) - np.float64(box_low_b[sb, 0, c])
+            hb = np.float64(box_high_b[sb, 1, c]) - np.float64(box_low_b[sb, 1, c])
+            radius = 0.5 * min(math.sqrt(wa * wa + ha * ha), math.sqrt(wb * wb + hb * hb))
+            value = offset_c + spread * radius
+            if value != value or offset_c != offset_c or spread != spread or radius != radius:
+                nan = True
+            bound = max(bound, value)
+            largest = max(largest, offset_c)
+            worst_spread = max(worst_spread, spread)
+            worst_radius = max(worst_radius, radius)
+        # Rounding allowances (float32 values, real-arithmetic inequalities): the pixel offsets are
+        # off by at most 1.5 (e_a + e_b) (2-D, sqrt(2) < 1.5), the depth ratios relatively by
+        # d_a + d_b + eps, the remaining float32 operations relatively by ~1e-6.
+        pixel = 1.5 * (pixel_error_a[rows[k]] + pixel_error_b[cols[k]])
+        ratio_error = depth_error_a[rows[k]] + depth_error_b[cols[k]] + 4 * _EPS32
+        allowance = pixel * (1 + worst_spread) + 3 * ratio_error * (1 + worst_spread) * worst_radius
+        low_k = largest * (1 - 1e-6) - pixel
+        up_k = bound * (1 + 1e-6) + allowance + 1e-9
+        if nan or low_k != low_k or not math.isfinite(up_k):
+            lower[k], upper[k] = 0.0, np.inf
+        else:
+            lower[k] = max(low_k, 0.0)
+            upper[k] = up_k if usable else np.inf
+
+
+@numba.njit(**_JIT)
+def surface_bounds(R_a, t_a, R_b, t_b, vertices_T32, scale, limit, lower, upper):
+    """MSD bounds of pose pairs from a float32 evaluation on the hull vertices (see surface_distance_bounds).
+
+    R_a, R_b (K, 3, 3), t_a, t_b (K, 3) float64; vertices_T32 (3, V) float32; scale: max |vertex
+    coordinate|; limit: the float32 safe range. Per pair the displacement (R_a - R_b) x + (t_a - t_b)
+    of every vertex in float32 (a 3-term product sum, then the shift), its largest squared norm,
+    and the bounds widened by the rounding allowance; a pair beyond the safe range gets (0, inf).
+    """
+    size = vertices_T32.shape[1]
+    X, Y, Z = vertices_T32[0], vertices_T32[1], vertices_T32[2]
+    squared = np.empty(size, dtype=np.float32)
+    A = np.empty((3, 3))
+    shift = np.empty(3)
+    error = np.empty(3)
+    for k in range(len(R_a)):
+        row_sum_max, shift_max = 0.0, 0.0
+        for i in range(3):
+            for j in range(3):
+                A[i, j] = R_a[k, i, j] - R_b[k, i, j]
+            shift[i] = t_a[k, i] - t_b[k, i]
+            row_sum = abs(A[i, 0]) + abs(A[i, 1]) + abs(A[i, 2])
+            row_sum_max = max(row_sum_max, row_sum)
+            shift_max = max(shift_max, abs(shift[i]))
+            error[i] = 8 * _EPS32 * (row_sum * scale + abs(shift[i]))
+        total = A.sum() + shift.sum()  # max() drops NaN, the sum keeps it
+        if not (shift_max + row_sum_max * scale <= limit and math.isfinite(total)):
+            lower[k], upper[k] = 0.0, np.inf
+            continue
+        a00, a01, a02 = np.float32(A[0, 0]), np.float32(A[0, 1]), np.float32(A[0, 2])
+        a10, a11, a12 = np.float32(A[1, 0]), np.float32(A[1, 1]), np.float32(A[1, 2])
+        a20, a21, a22 = np.float32(A[2, 0]), np.float32(A[2, 1]), np.float32(A[2, 2])
+        s0, s1, s2 = np.float32(shift[0]), np.float32(shift[1]), np.float32(shift[2])
+        for v in range(size):  # element-wise: vectorised
+            x, y, z = X[v], Y[v], Z[v]
+            o0 = (a00 * x + a01 * y + a02 * z) + s0
+            o1 = (a10 * x + a11 * y + a12 * z) + s1
+            o2 = (a20 * x + a21 * y + a22 * z) + s2
+            squared[v] = o0 * o0 + o1 * o1 + o2 * o2
+        largest = np.float32(-np.inf)
+        for v in range(size):
+            largest = max(largest, squared[v])
+        value = math.sqrt(np.float64(largest))
+        allowance = math.sqrt(error[0] * error[0] + error[1] * error[1] + error[2] * error[2])
+        lower[k] = max(value * (1 - 1e-6) - allowance, 0.0)
+        upper[k] = value * (1 + 1e-6) + allowance + 1e-12
+
+
+@numba.njit(**_JIT)
+def probe_bounds(coords_a, coords_b_T, norm_a, norm_b, out):
+    """Lower bounds of a distance from probe coordinates: out[i, j] = sqrt(max(s - allowance, 0)).
+
+    coords_a (N, Q, D) and coords_b_T (Q, D, M) float32 centred probe coordinates; s = max_q
+    ||a_q - b_q||^2 with the differences and squares in float32; allowance = 16 eps32 (norm_a[i]
+    + norm_b[j]) with norm_* the poses' largest squared probe norms (float64): the float32
+    rounding of the coordinates (relative eps / 2 each), of the difference and of the squared
+    sum changes s by at most ~10 eps (|a_q|^2 + |b_q|^2).
+    """
+    n, probes, dims = coords_a.shape
+    m = coords_b_T.shape[2]
+    squared = np.empty(m, dtype=np.float32)
+    total = np.empty(m, dtype=np.float32)
+    for i in range(n):
+        squared[:] = 0.0
+        for q in range(probes):
+            total[:] = 0.0
+            for d in range(dims):
+                a = coords_a[i, q, d]
+                b = coords_b_T[q, d]
+                for j in range(m):  # element-wise over the poses of b: vectorised
+                    diff = a - b[j]
+                    total[j] += diff * diff
+            for j in range(m):
+                squared[j] = max(squared[j], total[j])
+        for j in range(m):
+            value = np.float64(squared[j]) - 16 * _EPS32 * (norm_a[i] + norm_b[j])
+            out[i, j] = math.sqrt(value) if value > 0 else 0.0
+
+
+@numba.njit(**_JIT)
+def projective_distances(R_a, t_a, R_b, t_b, points_T, K, out):
+    """MPD of pose pairs in float64: out[k] = max_x ||pi(K (R_a x + t_a)) - pi(K (R_b x + t_b))||.
+
+    R_a, R_b (k, 3, 3), t_a, t_b (k, 3), points_T (3, P), K (k, 3, 3) (a camera per pair; a
+    broadcast view for one camera) float64. Each homogeneous coordinate is (K R) x + K t, the
+    pixel its ratio to the third; a pair whose value is not finite or NaN anywhere gets inf.
+    """
+    size = points_T.shape[1]
+    X, Y, Z = points_T[0], points_T[1], points_T[2]
+    squared = np.empty(size)
+    A = np.empty((2, 3, 3))
+    s = np.empty((2, 3))
+    for k in range(len(R_a)):
+        for pose in range(2):
+            R = R_a[k] if pose == 0 else R_b[k]
+            t = t_a[k] if pose == 0 else t_b[k]
+            for i in range(3):
+                for j in range(3):
+                    A[pose, i, j] = K[k, i, 0] * R[0, j] + K[k, i, 1] * R[1, j] + K[k, i, 2] * R[2, j]
+                s[pose, i] = K[k, i, 0] * t[0] + K[k, i, 1] * t[1] + K[k, i, 2] * t[2]
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = (A[0, 0, 0], A[0, 0, 1], A[0, 0, 2], A[0, 1, 0], A[0, 1, 1],
+                                                       A[0, 1, 2], A[0, 2, 0], A[0, 2, 1], A[0, 2, 2])
+        b00, b01, b02, b10, b11, b12, b20, b21, b22 = (A[1, 0, 0], A[1, 0, 1], A[1, 0, 2], A[1, 1, 0], A[1, 1, 1],
+                                                       A[1, 1, 2], A[1, 2, 0], A[1, 2, 1], A[1, 2, 2])
+        sa0, sa1, sa2, sb0, sb1, sb2 = s[0, 0], s[0, 1], s[0, 2], s[1, 0], s[1, 1], s[1, 2]
+        for v in range(size):  # element-wise: vectorised
+            x, y, z = X[v], Y[v], Z[v]
+            za = a20 * x + a21 * y + a22 * z + sa2
+            zb = b20 * x + b21 * y + b22 * z + sb2
+            du = (a00 * x + a01 * y + a02 * z + sa0) / za - (b00 * x + b01 * y + b02 * z + sb0) / zb
+            dv = (a10 * x + a11 * y + a12 * z + sa1) / za - (b10 * x + b11 * y + b12 * z + sb1) / zb
+            squared[v] = du * du + dv * dv
+        largest = 0.0
+        bad = False
+        for v in range(size):
+            value = squared[v]
+            if not value <= np.inf:  # NaN
+                bad = True
+            largest = max(largest, value)
+        out[k] = np.inf if bad or not math.isfinite(largest) else math.sqrt(largest)
