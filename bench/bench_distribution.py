@@ -22,9 +22,10 @@ matrices -> precision/recall curves) over a workload generated on the fly:
 
 The workload is generated before timing, and each model's preparation (unique points, convex
 hull, probe points, the k-means clusters used by the MPD bounds) is done at load time, as
-``BopDataset.geometry`` does once per object; ``wall_s`` is the wall time of the
-``instance_curves`` calls only (model loading, workload generation and the correctness check
-are timed and printed separately). ``--workers`` (default: one per core) splits the instances
+``BopDataset.geometry`` does once per object; the compiled kernels (numba) are loaded before
+timing too, as once per process in any run; ``wall_s`` is the wall time of the
+``instance_curves`` calls only (model loading, workload generation, the kernels' loading and the
+correctness check are timed and printed separately). ``--workers`` (default: one per core) splits the instances
 over forked worker processes in chunks of 64; each process runs numpy single-threaded (its
 BLAS / OpenMP pools are limited to one thread: OMP_NUM_THREADS, OPENBLAS_NUM_THREADS and
 MKL_NUM_THREADS are set to 1 in ``os.environ`` before numpy is imported), so ``--workers 1``
@@ -79,7 +80,7 @@ from bopdist_eval.geometry.model_geometry import ModelGeometry  # noqa: E402
 from bopdist_eval.geometry.rotations import random_rotations, rotation_vector_to_matrix  # noqa: E402
 from bopdist_eval.geometry.symmetries import SymmetryParams, symmetric_copies, symmetry_transforms  # noqa: E402
 from bopdist_eval.metrics.distribution import precision_recall_curves  # noqa: E402
-from bopdist_eval.metrics.pose_distances import PoseDistance, PoseSet  # noqa: E402
+from bopdist_eval.metrics.pose_distances import PoseDistance, PoseSet, compile_kernels  # noqa: E402
 
 DEFAULT_MODELS_DIR = REPO_ROOT.parent / "shared" / "data" / "bop" / "tless" / "models_cad"
 TLESS_K = np.array([[1075.65, 0.0, 360.0], [0.0, 1073.90, 270.0], [0.0, 0.0, 1.0]])
@@ -281,6 +282,10 @@ def main(argv=None) -> int:
     size_counts = {int(s): int(c) for s, c in zip(*np.unique(sizes, return_counts=True))}
     print(f"workload: {args.instances} instances x {args.predictions} predictions, GT set sizes "
           f"{size_counts}, {pairs_total} pose pairs, generated in {gen_s:.2f} s (seed {args.seed})")
+
+    start = time.perf_counter()
+    compile_kernels()  # numba's machine code, loaded once here (compiled the first time) and inherited by the workers
+    print(f"kernels: loaded in {time.perf_counter() - start:.2f} s")
 
     params = DistributionParams()
     workers = 1 if args.profile else max(1, args.workers)
