@@ -645,3 +645,15 @@ def test_score_vsd_off_leaves_vsd_out(annotated_tiny, capsys):
     assert "VSD" not in capsys.readouterr().out
     written = json.loads((root / "novsd.json").read_text())
     assert "vsd" not in written and written["AR"] == pytest.approx(1.0)
+
+
+def test_a_closed_pipe_ends_quietly():
+    # `bopdist methods | head -1` with more output than the pipe holds: exit 141 without a message.
+    script = ("import sys; from bopdist_eval import cli\n"
+              "cli.run = lambda argv: [print('x' * 1000) for _ in range(10000)]\n"
+              "sys.exit(cli.main([]))")
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process.stdout.read(10)
+    process.stdout.close()
+    assert process.wait(timeout=60) == 141
+    assert process.stderr.read() == b""

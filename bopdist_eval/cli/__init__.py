@@ -10,6 +10,7 @@ prints each as one line ``bopdist: error: MESSAGE`` and exits 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from bopdist_eval._version import __version__
@@ -51,6 +52,9 @@ def main(argv=None) -> int:
     except USER_ERRORS as error:
         print(f"bopdist: error: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`bopdist methods | head`): stop, quietly, as `cat` does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        return 141
     except OSError as error:  # the file system refused (read-only, no space, not a folder, ...): one line
         where = error.filename2 or error.filename or "bopdist"  # a rename: its target, the file a user knows
         print(f"bopdist: error: {where}: {error.strerror or error}", file=sys.stderr)
