@@ -11,10 +11,14 @@ RESULTS ?= ../shared/data/results/tless
 install: system-packages $(VENV)/.installed
 
 # System packages the toolkit needs: Python's venv, EGL + Mesa (llvmpipe) for headless rendering
-# (bopdist_eval/render, `bopdist gt-info`) and pdflatex (LaTeX tables). apt-get runs only when something is missing.
+# (bopdist_eval/render, `bopdist gt-info`), pdflatex (LaTeX tables) and chromium (the HTML report's browser test).
+# apt-get runs only when something is missing.
 GL_PACKAGES := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
 # pdflatex with booktabs, xcolor and colortbl: `bopdist tables` writes LaTeX that the tests compile.
 LATEX_PACKAGES := texlive-latex-base texlive-latex-recommended texlive-latex-extra
+# A headless browser for the HTML report's browser test (tests/report/test_report_html_browser.py; skipped without
+# one). Debian's chromium: about 30 s and 230 MB of packages (400 MB installed), measured on bookworm.
+BROWSER_PACKAGES := chromium
 system-packages:
 	@if ! $(PYTHON) -c "import venv, ensurepip" >/dev/null 2>&1; then \
 		if command -v apt-get >/dev/null 2>&1; then \
@@ -28,6 +32,15 @@ system-packages:
 				$(LATEX_PACKAGES); \
 		else echo "no pdflatex and no apt-get: the LaTeX tables' compile test will be skipped"; fi; \
 	fi
+	@browser=$$(command -v chromium || command -v chromium-browser || command -v google-chrome || true); \
+	if [ -z "$$browser" ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "installing $(BROWSER_PACKAGES) (a headless browser, for the HTML report's browser test)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+			$(BROWSER_PACKAGES) || echo "could not install $(BROWSER_PACKAGES)"; \
+		browser=$$(command -v chromium || true); \
+	fi; \
+	if [ -n "$$browser" ]; then echo "headless browser: $$($$browser --version 2>/dev/null || echo $$browser)"; \
+	else echo "no chromium (and no apt-get to install it): the HTML report's browser test will be skipped"; fi
 	@if ! command -v dpkg >/dev/null 2>&1; then \
 		echo "no dpkg: not checking for $(GL_PACKAGES) (rendering needs libEGL and Mesa)"; \
 	else \

@@ -183,12 +183,42 @@ def read_manifest(folder: str | os.PathLike) -> dict | None:
 def write_manifest(folder: str | os.PathLike, command: str, files, complete: bool) -> Path:
     """Record in ``folder``'s manifest that ``command`` writes ``files`` (names in ``folder``), kept
     with the names an earlier manifest listed; ``complete`` False marks a run in progress (a
-    killed run leaves it so). Deterministic bytes: sorted names, no time stamps."""
+    killed run leaves it so). Deterministic bytes: sorted names, no time stamps.
+
+    A folder holds one manifest, its first writer's (``written_by``, ``complete``, ``files``); another
+    command writing files into the same folder (e.g. ``bopdist tables`` its report.html beside the
+    scores of ``bopdist score --out DIR/x.json``) gets an entry of its own under ``"others"``
+    (``{"bopdist tables": {"complete": ..., "files": [...]}}``), so neither takes the other's files
+    for its own (:func:`manifest_files`)."""
     folder = Path(folder)
-    previous = read_manifest(folder) or {"files": []}
+    written_by = f"bopdist {command}"
+    previous = read_manifest(folder) or {"written_by": written_by, "files": []}
+    others = previous.get("others") if isinstance(previous.get("others"), dict) else {}
+    if previous.get("written_by", written_by) != written_by:
+        mine = others.get(written_by) if isinstance(others.get(written_by), dict) else {}
+        names = sorted({str(name) for name in mine.get("files") or []} | {str(name) for name in files})
+        others = {**others, written_by: {"complete": complete, "files": names}}
+        content = {"written_by": previous.get("written_by"), "complete": previous.get("complete", True),
+                   "files": previous["files"], "others": dict(sorted(others.items()))}
+        return atomic_write_json(folder / MANIFEST_NAME, content)
     names = sorted({str(name) for name in previous["files"]} | {str(name) for name in files})
-    return atomic_write_json(folder / MANIFEST_NAME, {"written_by": f"bopdist {command}", "complete": complete,
-                                                      "files": names})
+    content = {"written_by": written_by, "complete": complete, "files": names}
+    if others:
+        content["others"] = others
+    return atomic_write_json(folder / MANIFEST_NAME, content)
+
+
+def manifest_files(manifest: dict | None, written_by: str | None = None) -> set[str]:
+    """The file names a manifest (:func:`read_manifest`) lists: those ``written_by`` (e.g.
+    "bopdist tables") wrote, its first writer's or one of its ``"others"`` (see :func:`write_manifest`);
+    every command's when None. Empty for no manifest."""
+    if manifest is None:
+        return set()
+    others = manifest.get("others") if isinstance(manifest.get("others"), dict) else {}
+    entries = [(manifest.get("written_by"), manifest.get("files"))]
+    entries += [(command, entry.get("files")) for command, entry in others.items() if isinstance(entry, dict)]
+    return {str(name) for command, names in entries if written_by is None or command == written_by
+            for name in (names if isinstance(names, list) else [])}
 
 
 def incomplete_run_note(folder: str | os.PathLike) -> str | None:

@@ -59,7 +59,12 @@ def tiny_dataset(tmp_path):
 
     Scene 1, image 0: two instances of obj 1 (gt 0, 1) and one of obj 2 (gt 2).
     """
-    root = tmp_path / "bop"
+    return make_tiny_dataset(tmp_path)
+
+
+def make_tiny_dataset(folder: Path):
+    """The dataset of the ``tiny_dataset`` fixture, in ``folder``/bop (for fixtures of a wider scope)."""
+    root = folder / "bop"
     dataset = root / "tless"  # reuses T-LESS parameters (720 px wide images)
     models = dataset / "models_eval"
     models.mkdir(parents=True)

@@ -2,7 +2,8 @@ import json
 
 import pytest
 
-from bopdist_eval.io import DataFileError, atomic_write_json, atomic_write_text, read_json
+from bopdist_eval.io import (DataFileError, atomic_write_json, atomic_write_text, manifest_files, read_json,
+                             read_manifest, write_manifest)
 
 
 def test_atomic_write_replaces_whole_files_and_leaves_no_temporaries(tmp_path):
@@ -69,3 +70,19 @@ def test_stale_temporaries_of_one_output_or_of_a_tool_folder(tmp_path):
         path.write_text("x")
     assert remove_stale_temporaries(cache, every_file=True) == sorted(stale)
     assert [p.name for p in cache.iterdir()] == ["000001_000000.json"]
+
+
+def test_a_second_command_in_a_folder_gets_its_own_manifest_entry(tmp_path):
+    """score writes x.json, then tables its report.html into the same folder: each keeps its own files,
+    and the first writer's entry (what older readers look at) is unchanged."""
+    write_manifest(tmp_path, "score", ["x.json", "x.csv"], complete=True)
+    write_manifest(tmp_path, "tables", ["report.html"], complete=False)
+    write_manifest(tmp_path, "tables", ["report.html"], complete=True)
+    write_manifest(tmp_path, "score", ["y.json"], complete=True)
+    manifest = read_manifest(tmp_path)
+    assert manifest == {"written_by": "bopdist score", "complete": True, "files": ["x.csv", "x.json", "y.json"],
+                        "others": {"bopdist tables": {"complete": True, "files": ["report.html"]}}}
+    assert manifest_files(manifest, "bopdist tables") == {"report.html"}
+    assert manifest_files(manifest, "bopdist score") == {"x.csv", "x.json", "y.json"}
+    assert manifest_files(manifest) == {"x.csv", "x.json", "y.json", "report.html"}
+    assert manifest_files(None) == set()

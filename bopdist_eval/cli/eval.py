@@ -6,9 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from bopdist_eval.api import build_method
-from bopdist_eval.cli.common import (add_dataset_arguments, add_gt_argument, add_harness_root_arguments,
+from bopdist_eval.cli.common import (CommandError, add_dataset_arguments, add_gt_argument, add_harness_root_arguments,
                                      add_method_parameter_arguments, add_quiet_argument, check_run_outputs,
                                      harness_roots, method_help, open_dataset, parameters_of)
+from bopdist_eval.data.instance_crops import CROPS_FOLDER
+from bopdist_eval.evaluate.crops import CropParams
 from bopdist_eval.evaluate.harness import CACHE_FOLDER, EVAL_OUTPUTS, EvalParams, check_run_folder, run_evaluation
 from bopdist_eval.io import read_json
 
@@ -18,7 +20,9 @@ def add_parser(commands) -> None:
         "eval", help="run a registered method over a dataset's targets and score it (both protocols)",
         description="Run METHOD on one GT crop per target instance, write predictions.csv (distribution CSV), "
                     "distrib.json, single.json (best pose), instances.csv and instances.npz (per-instance "
-                    "records, what bopdist tables reads), config.json, timing.json and cache/ to --out; "
+                    "records, what bopdist tables reads), crops/ (image crops of the most ambiguous instances "
+                    "with their GT mask outlines, shown beside the report's SO(3) plots), config.json, "
+                    "timing.json and cache/ to --out; "
                     "resumable. An --out where these would write over the --config file or a file a --param "
                     "names, or where one of these already lies and no eval run's config.json does, is refused "
                     "(exit 2).")
@@ -30,6 +34,11 @@ def add_parser(commands) -> None:
     add_gt_argument(parser)
     parser.add_argument("--box", default="bbox_visib", choices=["bbox_visib", "bbox_obj"],
                         help="the scene_gt_info box the GT crops are cut at (default: %(default)s)")
+    parser.add_argument("--crops", type=int, default=CropParams().count, metavar="N",
+                        help="image crops kept in crops/ for the report: the N most ambiguous instances (largest GT "
+                             "sets, one per object first), with the GT mask outline (mask_visib and mask of the "
+                             "split or of --gt-info-root; the crop box where there are none); 0: none "
+                             "(default: %(default)s)")
     add_harness_root_arguments(parser)
     add_quiet_argument(parser)
     parser.set_defaults(run=run)
@@ -39,10 +48,12 @@ def run(args) -> int:
     dataset = open_dataset(args.bop_path, args.dataset, args.split, model_type=args.model_type)
     parameters = parameters_of(args)
     out = args.out or Path("results") / f"{args.method}_{args.dataset}-{args.split}"
-    check_run_outputs(out, args, parameters, EVAL_OUTPUTS, [CACHE_FOLDER])
+    if args.crops < 0:
+        raise CommandError(f"--crops {args.crops}: must be >= 0")
+    check_run_outputs(out, args, parameters, EVAL_OUTPUTS, [CACHE_FOLDER, CROPS_FOLDER])
     check_run_folder(out)  # no file of another's replaced (run_evaluation checks it again, for API callers)
     method = build_method(args.method, parameters)
-    params = EvalParams(gt=args.gt, box=args.box, **harness_roots(args))
+    params = EvalParams(gt=args.gt, box=args.box, crops=CropParams(count=args.crops), **harness_roots(args))
     summary = run_evaluation(method, dataset, out, params, progress=not args.quiet)
     print(f"eval: {summary.images} images ({summary.images_cached} from the cache), {summary.hypotheses} hypotheses, "
           f"GT: {summary.gt}")
@@ -66,6 +77,7 @@ def run(args) -> int:
               + (f"; ms per crop: {stages}" if stages else ""))
     import textwrap
 
-    print(textwrap.fill(f"wrote {summary.out_dir}/: {', '.join(EVAL_OUTPUTS)}", 100, subsequent_indent="  ",
+    written = ", ".join([*EVAL_OUTPUTS, f"{CROPS_FOLDER}/"])
+    print(textwrap.fill(f"wrote {summary.out_dir}/: {written}", 100, subsequent_indent="  ",
                         break_on_hyphens=False, break_long_words=False))
     return 0

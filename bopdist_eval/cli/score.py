@@ -101,8 +101,10 @@ def _results_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, type=Path,
                         help="OUT.json for one file (its per-object table goes to OUT.csv beside it, and with "
                              "--protocol bop24 its precision/recall curves to OUT.png); a folder for "
-                             "several (<name>.json and <name>.csv (and .png) each, leaderboard.csv written last, and "
-                             ".bopdist-outputs.json listing them, 'complete': false while a run is writing). Never "
+                             "several (<name>.json and <name>.csv (and .png) each, leaderboard.csv written last, then "
+                             "report.html: the leaderboard as one self-contained HTML page (sortable columns, the "
+                             "recall or precision/recall curves, per-object tables per file; open it in a browser), "
+                             "and .bopdist-outputs.json listing them, 'complete': false while a run is writing). Never "
                              "written over: a results file being scored, or an existing file that a score command "
                              "did not write; such an --out is refused (exit 2) before anything is scored, and "
                              "so is a file name that is not .json (e.g. res.csv) (default: nothing written)")
@@ -209,7 +211,7 @@ def _check_score_outputs(args, paths: list[Path]) -> None:
         return
     if len(paths) > 1 and is_json_out(out):
         raise CommandError(f"--out {out}: several results files need a folder, not a .json file")
-    planned = output_paths([path.stem for path in paths], out, figures=args.protocol_name == "bop24")
+    planned = output_paths([path.stem for path in paths], out, figures=args.protocol_name == "bop24", page=True)
     for output in planned:
         if output.name == MANIFEST_NAME:  # the folder's manifest: written over by the run itself
             if len(paths) == 1 and is_json_out(out):
@@ -344,10 +346,28 @@ def run(args) -> int:
         print_lines(table_lines(shown, float_format=lambda v: f"{v:.4f}", keys=3 if len(groups) > 1 else 2))
     if args.out is not None:
         figure = _detection_figure if protocol == "bop24" else None
+        datasets = ", ".join(f"{dataset}/{split}" for dataset, split in groups)
+        page = _page_writer(f"{_PROTOCOL_TITLES[protocol]}: {datasets}", args.command)
         for path in write_outputs(scores, comparison if args.compare else board, args.out, command=args.command,
-                                  figure=figure):
+                                  figure=figure, page=page):
             print(f"wrote {path}")
     return 0
+
+
+#: The heading of each protocol's page.
+_PROTOCOL_TITLES = {"bop19": "BOP'19 leaderboard", "bop24": "BOP'24 6D-detection leaderboard",
+                    "distribution": "Distribution leaderboard"}
+
+
+def _page_writer(title: str, command: str):
+    """The ``page`` of write_outputs: the leaderboard's HTML page (report layer), written atomically."""
+    def page(board, entries, path: Path) -> Path:
+        from bopdist_eval.io import atomic_write_text
+        from bopdist_eval.report.html import score_page
+
+        return atomic_write_text(path, score_page(board, entries, title, command))
+
+    return page
 
 
 def _detection_figure(score, path: Path) -> Path:

@@ -71,6 +71,23 @@ def record_columns(mpd_thresholds, msd_thresholds) -> list[str]:
             *MEAN_COLUMNS, *BEST_POSE_COLUMNS]
 
 
+def most_ambiguous(instances: pd.DataFrame, count: int) -> pd.DataFrame:
+    """The ``count`` target instances with the largest GT sets (most ambiguous): the largest one of
+    each object first (by |G_k| ``gt_poses``, objects in that order), then the next largest of any
+    object; ties by scene, image, gt_id. Deterministic, and the first k of ``count`` are the
+    instances of ``count = k``: the one rule by which the harness picks the instances it keeps image
+    crops of and the report the instances it draws as SO(3) plots.
+
+    instances: rows of instances.csv (at least scene_id, im_id, gt_id, obj_id, gt_poses)."""
+    if instances.empty or count <= 0:
+        return instances.iloc[:0]
+    ordered = instances.sort_values(["gt_poses", "scene_id", "im_id", "gt_id"],
+                                    ascending=[False, True, True, True], kind="stable")
+    first = ordered.drop_duplicates("obj_id")
+    rest = ordered.drop(first.index)
+    return pd.concat([first, rest]).head(count)
+
+
 def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:

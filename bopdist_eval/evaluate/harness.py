@@ -15,6 +15,7 @@ instance (GT boxes, as the BOP-Distrib protocol does), writes the distribution C
     OUT/timing.json       seconds per stage (summed over crops) and per crop
     OUT/instances.csv     per-instance records: P/R per threshold, best-pose errors (evaluate/records.py)
     OUT/instances.npz     the GT sets' and hypotheses' rotations of each instance (the SO(3) plots)
+    OUT/crops/            image crops of the most ambiguous instances with their GT mask outlines (evaluate/crops.py)
 
 Scores use ``EvalParams.gt``: "auto" (default) the BOP-Distrib GT when every target scene has its
 ``scene_gt_distrib.json`` file, else BOP's global symmetries; "bop" or "bop-distrib" by name; the
@@ -44,7 +45,10 @@ from bopdist_eval.api import CropRequest, MethodContext, PoseDistributionMethod,
 from bopdist_eval.data.checks import first_non_rotation
 from bopdist_eval.data.datasets import BopDataset
 from bopdist_eval.data.results import PoseResults, write_results
+from bopdist_eval.data.instance_crops import CROPS_FOLDER
+from bopdist_eval.data.instance_records import read_instance_records
 from bopdist_eval.evaluate.bop19 import score_bop19
+from bopdist_eval.evaluate.crops import CropParams, check_crops_folder, write_instance_crops
 from bopdist_eval.evaluate.distribution import DistributionParams, score_distribution
 from bopdist_eval.evaluate.records import write_instance_records
 from bopdist_eval.evaluate.targets import target_images
@@ -66,13 +70,15 @@ class EvalParams:
     scene_gt_distrib.json, else the global symmetries); distrib_root: folder of the scene folders holding scene_gt_distrib.json (``bopdist annotate
     --out``) when they are not in the split folder (e.g. a read-only dataset); gt_info_root: folder of
     the scene folders whose scene_gt_info.json gives the GT crop boxes (``bopdist gt-info --out``)
-    when the split's own has none (the real T-LESS slice's holds visib_fract only)."""
+    when the split's own has none (the real T-LESS slice's holds visib_fract only); crops: the image
+    crops kept for the report (OUT/crops/, :class:`~bopdist_eval.evaluate.crops.CropParams`)."""
 
     box: str = "bbox_visib"
     distrib_root: str | None = None
     gt_info_root: str | None = None
     distribution: DistributionParams = DistributionParams()
     gt: str = "auto"
+    crops: CropParams = CropParams()
 
     def __post_init__(self):
         if self.box not in ("bbox_visib", "bbox_obj"):
@@ -133,7 +139,7 @@ def check_run_folder(out_dir: str | os.PathLike) -> None:
     eval run's, killed or finished, with or without a manifest (runs from before it), when its
     config.json is one (:func:`is_run_config`; whether it is *this* run's is decided by
     :func:`run_evaluation`). Elsewhere an existing predictions.csv, distrib.json, single.json,
-    timing.json, cache/ or config.json is someone else's: DataFileError
+    timing.json, cache/, crops/ or config.json is someone else's: DataFileError
     ``OUT/NAME: an existing file that bopdist eval did not write (OUT has no eval config.json); not replaced``.
     """
     out_dir = Path(out_dir)
@@ -147,7 +153,7 @@ def check_run_folder(out_dir: str | os.PathLike) -> None:
             return
         raise DataFileError(f"{config_path}: not the config.json of a bopdist eval run: not replaced; use another "
                             "--out")
-    for name in (*EVAL_OUTPUTS, CACHE_FOLDER):
+    for name in (*EVAL_OUTPUTS, CACHE_FOLDER, CROPS_FOLDER):
         path = out_dir / name
         if path.exists():
             what = "folder" if path.is_dir() else "file"
@@ -288,6 +294,8 @@ def run_evaluation(method: PoseDistributionMethod, dataset: BopDataset, out_dir:
         del harness["gt_info_root"]
     if harness["gt"] == "auto":  # the same: runs from before the option still resume
         del harness["gt"]
+    if params.crops == CropParams():  # the same
+        del harness["crops"]
     gt = gt_source(dataset, params.gt, params.distrib_root)
     setup = getattr(method, "setup", None)
     if callable(setup):  # a method with nothing to set up may leave it out
@@ -298,6 +306,7 @@ def run_evaluation(method: PoseDistributionMethod, dataset: BopDataset, out_dir:
               "harness": harness}
     config_path = out_dir / "config.json"
     check_run_folder(out_dir)
+    check_crops_folder(out_dir)
     if config_path.exists() and read_json(config_path) != config:
         raise DataFileError(f"{config_path}: this folder holds a run with another configuration; "
                             "use another --out or delete it")
@@ -341,6 +350,9 @@ def run_evaluation(method: PoseDistributionMethod, dataset: BopDataset, out_dir:
     single = single_score.to_dict()
     atomic_write_json(out_dir / "single.json", single)
     write_instance_records(out_dir, distrib_score, results, dataset, gt, single_score)
+    # The crops of the instances the report draws, picked from the records just written.
+    write_instance_crops(out_dir, dataset, read_instance_records(out_dir).table, boxes, params.crops,
+                         params.gt_info_root, params.box)
     return EvalSummary(out_dir, len(images), cached, len(results.R), gt.name, distrib, single)
 
 

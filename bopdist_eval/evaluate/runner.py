@@ -16,7 +16,8 @@ from bopdist_eval.evaluate.distribution import DistributionParams, DistributionS
 from bopdist_eval.gt import GlobalSymmetryGT
 from bopdist_eval.evaluate.targets import check_target_rows, detection_images, detection_targets
 from bopdist_eval.io import (MANIFEST_NAME, DataFileError, atomic_write_json, atomic_write_text,
-                             incomplete_run_note, read_json, read_manifest, remove_stale_temporaries, write_manifest)
+                             incomplete_run_note, manifest_files, read_json, read_manifest, remove_stale_temporaries,
+                             write_manifest)
 
 def eval_run_config(folder: str | Path) -> Path | None:
     """``folder/config.json`` when it is the config.json of a ``bopdist eval`` run (the folder holds
@@ -50,7 +51,7 @@ def scan_results_paths(paths) -> tuple[list[Path], list[str]]:
         if path.is_dir():
             found, hidden, own, run_files = [], [], [], []
             manifest = read_manifest(path)
-            listed = set(manifest["files"]) if manifest else set()
+            listed = manifest_files(manifest)
             run_config = eval_run_config(path)
             for candidate in sorted(path.iterdir()):
                 if candidate.suffix.lower() != ".csv":
@@ -235,16 +236,21 @@ def is_leaderboard_header(columns: list[str]) -> bool:
 FIGURE_SUFFIX = ".png"
 
 
-def output_paths(names, out: Path, figures: bool = False) -> list[Path]:
+#: The page :func:`write_outputs` writes beside a leaderboard when given a page writer.
+PAGE_NAME = "report.html"
+
+
+def output_paths(names, out: Path, figures: bool = False, page: bool = False) -> list[Path]:
     """The files :func:`write_outputs` writes for results files named ``names`` (their stems): one
     with ``OUT.json``: OUT.json, OUT.csv (and OUT.png with ``figures``); else OUT/<name>.json,
-    OUT/<name>.csv (OUT/<name>.png) each, OUT/leaderboard.csv."""
+    OUT/<name>.csv (OUT/<name>.png) each, OUT/leaderboard.csv (and OUT/report.html with ``page``)."""
     out = Path(out)
     names = list(names)
     suffixes = (".json", ".csv", FIGURE_SUFFIX) if figures else (".json", ".csv")
     if len(names) == 1 and is_json_out(out):
         return [out.with_suffix(suffix) if suffix != ".json" else out for suffix in suffixes]
-    return [out / f"{name}{suffix}" for name in names for suffix in suffixes] + [out / LEADERBOARD_NAME]
+    board = [out / LEADERBOARD_NAME] + ([out / PAGE_NAME] if page else [])
+    return [out / f"{name}{suffix}" for name in names for suffix in suffixes] + board
 
 
 def replaceable_output(path: Path) -> bool:
@@ -257,8 +263,9 @@ def replaceable_output(path: Path) -> bool:
     if eval_run_config(path.parent) is not None:  # eval's single.json/distrib.json look like score JSONs
         return False
     manifest = read_manifest(path.parent)
-    if manifest is not None and path.name in manifest["files"]:
-        return str(manifest.get("written_by", "")).startswith("bopdist score")
+    if path.name in manifest_files(manifest):
+        return path.name in (manifest_files(manifest, "bopdist score")
+                             | manifest_files(manifest, "bopdist score-distrib"))
     if is_json_out(path):
         return _is_score_json(path)
     if path.name == LEADERBOARD_NAME:  # a leaderboard or a GT-source comparison table
@@ -276,20 +283,26 @@ def _is_score_json(path: Path) -> bool:
     return isinstance(content, dict) and ({"mspd", "mssd"} <= set(content) or {"mpd", "msd"} <= set(content))
 
 
-def write_outputs(scores, board: pd.DataFrame, out: Path, command: str = "score", figure=None) -> list[Path]:
+def write_outputs(scores, board: pd.DataFrame, out: Path, command: str = "score", figure=None,
+                  page=None) -> list[Path]:
     """One file: OUT.json + OUT.csv; several: OUT/ gets <name>.json (+ .csv) each and leaderboard.csv.
 
     figure: a callable ``figure(score, path)`` that writes a score's figure (atomically) to ``path``,
     OUT.png / OUT/<name>.png beside its JSON (the report layer draws it; default: no figure).
+    page: a callable ``page(board, entries, path)`` that writes the leaderboard's page
+    (atomically) to OUT/report.html, after the per-file scores and before leaderboard.csv, from the
+    board and ``entries``: (name, the score's JSON content as read back from OUT/<name>.json, its
+    figure's path or None) per score (the report layer renders it; default: no page; never for one
+    OUT.json).
 
     The folder's manifest (:data:`~bopdist_eval.io.MANIFEST_NAME`) lists these files, so that
     ``bopdist score`` on that folder skips them, and says ``"complete": false`` until every file is
-    written; the leaderboard of an earlier run is removed first and the new one written last, so a
-    killed run never leaves new per-file scores beside a stale leaderboard. Temporary files a
-    killed run left for these outputs are removed.
+    written; the leaderboard and page of an earlier run are removed first and the new ones written
+    last (the leaderboard the very last), so a killed run never leaves new per-file scores beside a
+    stale leaderboard or page. Temporary files a killed run left for these outputs are removed.
     """
     out = Path(out)
-    planned = output_paths([score.name for score in scores], out, figures=figure is not None)
+    planned = output_paths([score.name for score in scores], out, figures=figure is not None, page=page is not None)
     folder = planned[0].parent
     for path in [*planned, folder / MANIFEST_NAME]:
         remove_stale_temporaries(path)
@@ -300,11 +313,19 @@ def write_outputs(scores, board: pd.DataFrame, out: Path, command: str = "score"
             written.append(figure(scores[0], out.with_suffix(FIGURE_SUFFIX)))
     else:
         (out / LEADERBOARD_NAME).unlink(missing_ok=True)
-        written = []
+        if page is not None:
+            (out / PAGE_NAME).unlink(missing_ok=True)  # listed as this command's: checked before any scoring
+        written, entries = [], []
         for score in scores:
-            written += write_score(score, out / f"{score.name}.json")
+            json_path = out / f"{score.name}.json"
+            written += write_score(score, json_path)
+            figure_path = None
             if figure is not None:
-                written.append(figure(score, out / f"{score.name}{FIGURE_SUFFIX}"))
+                figure_path = figure(score, out / f"{score.name}{FIGURE_SUFFIX}")
+                written.append(figure_path)
+            entries.append((score.name, read_json(json_path), figure_path))  # the page shows what was written
+        if page is not None:
+            written.append(page(board, entries, out / PAGE_NAME))
         written.append(atomic_write_text(out / LEADERBOARD_NAME, board.to_csv(index=False)))
     write_manifest(folder, command, [path.name for path in planned], complete=True)
     return written

@@ -213,8 +213,12 @@ def run_task(task: SweepTask) -> dict:
     from bopdist_eval.evaluate.harness import EvalParams, run_evaluation
 
     dataset = BopDataset(task.bop_path, task.dataset, task.split, model_type=task.model_type)
+    from bopdist_eval.evaluate.crops import CropParams
+
     harness = dict(task.harness)
     harness["distribution"] = DistributionParams(**harness["distribution"])
+    if "crops" in harness:
+        harness["crops"] = CropParams(**harness["crops"])
     method = api.build_method(task.method, dict(task.params))
     summary = run_evaluation(method, dataset, task.out_dir, EvalParams(**harness), progress=False)
     timing = read_json(Path(task.out_dir) / "timing.json")

@@ -4,17 +4,19 @@
     OUT/tables/tables.tex        standalone LaTeX document that \\input's the fragments
     OUT/tables/instances/*.csv   per-instance P/R of each run (from its instances.csv; the bootstrap's input)
     OUT/figures/pr_curves.png, ablation.png, so3_<scene>_<im>_<gt_id>.png
+    OUT/report.html              the whole report as one self-contained page (:mod:`bopdist_eval.report.html`)
 
 Everything is read from the run folders (their JSONs and per-instance records, see
 :mod:`bopdist_eval.report.runs`), score JSONs and sweep.json: no dataset, GT source or
 predictions file is opened.
 
 Every file is made in a staging folder first (``OUT/.bopdist-tables-staging.<random>``) and moved
-into place only when no file at those names is someone else's: each of OUT/tables,
+into place only when no file at those names is someone else's: each of OUT, OUT/tables,
 OUT/tables/instances and OUT/figures keeps a manifest (:data:`~bopdist_eval.io.MANIFEST_NAME`) of
-the files ``bopdist tables`` wrote there, and a file it does not list is not replaced (one from a
-run before the manifest is recognised by its name, in a folder without a manifest; see
-:func:`replaceable_report_file`).
+the files ``bopdist tables`` wrote there (in OUT, beside another command's manifest entry when
+one is there, e.g. score files of ``bopdist score --out OUT/x.json``), and a file it does not list
+is not replaced (one from a run before the manifest is recognised by its name, in a folder without
+a manifest; see :func:`replaceable_report_file`; a report.html only by the manifest).
 """
 
 from __future__ import annotations
@@ -28,10 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bopdist_eval.io import (MANIFEST_NAME, DataFileError, atomic_write_text, read_manifest, remove_stale_temporaries,
-                             write_manifest)
+from bopdist_eval.io import (MANIFEST_NAME, DataFileError, atomic_write_text, manifest_files, read_manifest,
+                             remove_stale_temporaries, write_manifest)
 from bopdist_eval.report import figures
 from bopdist_eval.report.formats import latex_document, write_table
+from bopdist_eval.report.html import PAGE_NAME, tables_page
 from bopdist_eval.report.runs import Run, Sweep
 from bopdist_eval.report.tables import (ablation_table, best_pose_table, bootstrap_intervals, distribution_table,
                                         per_object_table, per_visibility_table)
@@ -58,12 +61,6 @@ class ReportSummary:
     notes: list[str] = field(default_factory=list)
 
 
-def _probabilities(scores: np.ndarray) -> np.ndarray:
-    """Hypothesis probabilities for the plots: the scores clipped at 0, normalised (uniform if all 0)."""
-    clipped = np.clip(scores, 0.0, None)
-    return clipped / clipped.sum() if clipped.sum() > 0 else np.full(len(scores), 1.0 / max(1, len(scores)))
-
-
 STAGING_PREFIX = ".bopdist-tables-staging."
 
 #: The names a ``bopdist tables`` run from before the manifest wrote, by folder (relative to OUT).
@@ -82,17 +79,18 @@ _PRE_MANIFEST_STARTS = {".png": (b"\x89PNG\r\n\x1a\n",), ".md": (b"**",),
 
 
 def replaceable_report_file(path: Path, out: Path) -> bool:
-    """Whether an existing ``path`` (under OUT/tables or OUT/figures) is one ``bopdist tables`` wrote:
-    listed in its folder's manifest by ``bopdist tables``; in a folder without a manifest (a run from
-    before it), a file of a name it writes that begins as that file does: a table (csv with one of the
-    tables' first columns, md, tex fragment) or tables.tex, a figure that is a PNG file, an instance
-    table whose header is the per-instance table's."""
+    """Whether an existing ``path`` (OUT/report.html, or under OUT/tables or OUT/figures) is one
+    ``bopdist tables`` wrote: listed in its folder's manifest by ``bopdist tables``; in a folder
+    without a manifest (a run from before it), a file of a name it writes that begins as that file
+    does: a table (csv with one of the tables' first columns, md, tex fragment) or tables.tex, a
+    figure that is a PNG file, an instance table whose header is the per-instance table's (never
+    OUT/report.html: no run before the manifest wrote one)."""
     path, out = Path(path), Path(out)
     if not path.is_file():
         return False
     manifest = read_manifest(path.parent)
     if manifest is not None:
-        return manifest.get("written_by") == "bopdist tables" and path.name in manifest["files"]
+        return path.name in manifest_files(manifest, "bopdist tables")
     folder = path.parent.relative_to(out).as_posix()
     pattern = _PRE_MANIFEST_NAMES.get(folder)
     if pattern is None or not pattern.match(path.name):
@@ -106,10 +104,10 @@ def replaceable_report_file(path: Path, out: Path) -> bool:
 
 def write_report(runs: list[Run], out: str | Path, sweep: Sweep | None = None,
                  params: ReportParams = ReportParams()) -> ReportSummary:
-    """Write the tables and figures of the module docstring for ``runs`` (and a sweep): made in a
-    staging folder, then moved into OUT/tables and OUT/figures when none of them would replace a file
-    that ``bopdist tables`` did not write (:func:`replaceable_report_file`; else DataFileError, and
-    nothing is written there)."""
+    """Write the tables, figures and page of the module docstring for ``runs`` (and a sweep): made in
+    a staging folder, then moved into OUT, OUT/tables and OUT/figures when none of them would replace a
+    file that ``bopdist tables`` did not write (:func:`replaceable_report_file`; else DataFileError,
+    and nothing is written there)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob(f"{STAGING_PREFIX}*"):  # left by a killed run
@@ -176,7 +174,14 @@ def _write_report(runs: list[Run], out: Path, sweep: Sweep | None, params: Repor
         summary.notes.append("no ablation rows (give --sweep DIR or --reported): no ablation.png")
     else:
         summary.written.append(ablation)
-    summary.written += _so3_figures(runs, instance_tables, figures_dir, params.so3_instances, params.so3_axis)
+    so3 = _so3_figures(runs, instance_tables, figures_dir, params.so3_instances, params.so3_axis)
+    summary.written += list(so3.values())
+    figure_files = {"pr_curves": figures_dir / "pr_curves.png"}
+    if ablation is not None:
+        figure_files["ablation"] = ablation
+    named = {"distribution": tables[0], "ablation": tables[2], "per_object": tables[3], "per_visibility": tables[4]}
+    page = tables_page(runs, named, figure_files, so3, types, sweep, params, summary.notes)
+    summary.written.append(atomic_write_text(out / PAGE_NAME, page))
     return summary
 
 
@@ -184,16 +189,18 @@ def _file_name(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
 
 
-def _so3_figures(runs, instance_tables: dict, figures_dir: Path, count: int, axis: str = "x") -> list[Path]:
+def _so3_figures(runs, instance_tables: dict, figures_dir: Path, count: int,
+                 axis: str = "x") -> dict[tuple[int, int, int], Path]:
     """SO(3) plots of the most ambiguous instances of the first run folder, with every run on the
-    same dataset side by side (GT set, hypotheses and title from the runs' records)."""
+    same dataset side by side (GT set, hypotheses and title from the runs' records): (scene_id,
+    im_id, gt_id) -> the figure's path."""
     folders = [r for r in runs if r.name in instance_tables]
     if not folders or count <= 0:
-        return []
+        return {}
     first = folders[0]
     records = first.records
     same = [r for r in folders if r.dataset_key == first.dataset_key]
-    written = []
+    written = {}
     for item in figures.pick_instances(instance_tables[first.name], count).itertuples():
         scene_id, im_id, gt_id = int(item.scene_id), int(item.im_id), int(item.gt_id)
         gt_R, _, _ = records.rotations(records.row(scene_id, im_id, gt_id))
@@ -204,9 +211,9 @@ def _so3_figures(runs, instance_tables: dict, figures_dir: Path, count: int, axi
                 panels.append((run.name, np.zeros((0, 3, 3)), np.zeros(0)))
                 continue
             _, R, scores = run.records.rotations(row)
-            panels.append((run.name, R, _probabilities(scores)))
+            panels.append((run.name, R, figures.hypothesis_probabilities(scores)))
         title = (f"{records.dataset} scene {scene_id}, image {im_id}, instance {gt_id} (obj {int(item.obj_id)}, "
                  f"visib. {float(item.visib_fract):.2f}, GT: {records.gt})")
-        written.append(figures.so3_instance_figure(
-            figures_dir / f"so3_{scene_id:06d}_{im_id:06d}_{gt_id}.png", gt_R, panels, title, axis))
+        written[(scene_id, im_id, gt_id)] = figures.so3_instance_figure(
+            figures_dir / f"so3_{scene_id:06d}_{im_id:06d}_{gt_id}.png", gt_R, panels, title, axis)
     return written

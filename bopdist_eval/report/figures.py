@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bopdist_eval.data.instance_records import most_ambiguous
 from bopdist_eval.report.reported import REPORTED_DATASET
 from bopdist_eval.report.runs import Run
 from bopdist_eval.report.tables import DISTRIBUTION_METRICS, Table
@@ -32,8 +33,23 @@ def _save(figure, path: Path, dpi: int = 130) -> Path:
     return path
 
 
+def png_bytes(figure, dpi: int = 130) -> bytes:
+    """A figure as PNG bytes (what the HTML page embeds), closed after. The same figure gives the same bytes."""
+    import io
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, dpi=dpi, bbox_inches="tight", format="png")
+    _pyplot().close(figure)
+    return buffer.getvalue()
+
+
 def pr_curves_figure(runs: list[Run], path: str | Path) -> Path:
     """Precision (solid) and recall (dashed) vs threshold per method, one panel per distance."""
+    return _save(pr_curves_plot(runs), Path(path))
+
+
+def pr_curves_plot(runs: list[Run]):
+    """The figure of :func:`pr_curves_figure` (a matplotlib Figure)."""
     plt = _pyplot()
     figure, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -55,11 +71,70 @@ def pr_curves_figure(runs: list[Run], path: str | Path) -> Path:
         if ax.get_legend_handles_labels()[0]:  # runs without curves (nothing scored) draw none
             ax.legend(fontsize=7, loc="upper left")
     figure.tight_layout()
-    return _save(figure, Path(path))
+    return figure
+
+
+#: BOP'19 error types of the recall curves, with their threshold labels.
+_RECALL_METRICS = (("mssd", "MSSD", "threshold θ (fraction of the diameter)"),
+                   ("mspd", "MSPD", "threshold θ (px, × 640 / image width)"),
+                   ("vsd", "VSD", "threshold θ (recall: mean over τ)"))
+
+
+def _recall_curve(single: dict, metric: str) -> tuple[list, np.ndarray] | None:
+    """(thresholds, recalls) of one error type of a BOP'19 score (VSD: recall per θ, the mean over τ),
+    None when the score has no such curve."""
+    entry = single.get(metric)
+    if not isinstance(entry, dict):
+        return None
+    try:
+        if metric == "vsd":
+            return list(entry["thetas"]), np.asarray(entry["recalls"], dtype=float).mean(axis=0)
+        return list(entry["thresholds"]), np.asarray(entry["recalls"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def recall_curves_plot(runs: list[Run]):
+    """BOP'19 recall vs threshold of each run's single-pose score, one panel per error type (VSD when
+    some score has it: recall per θ, the mean over τ); a matplotlib Figure, None when no score has
+    a curve."""
+    scored = [r for r in runs if r.single is not None]
+    metrics = [m for m in _RECALL_METRICS if any(_recall_curve(r.single, m[0]) is not None for r in scored)]
+    if not metrics:
+        return None
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 4.0), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    markers = "os^vDP*X"
+    for index, run in enumerate(scored):
+        style = {"color": colours[index % len(colours)], "marker": markers[(index // len(colours)) % len(markers)],
+                 "markersize": 3, "linewidth": 1.2}
+        for ax, (metric, _, _) in zip(axes[0], metrics):
+            curve = _recall_curve(run.single, metric)
+            if curve is not None:
+                ax.plot(*curve, label=run.name, **style)
+    for ax, (_, name, xlabel) in zip(axes[0], metrics):
+        ax.set_title(f"{name}: recall vs threshold")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("recall")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(True, alpha=0.3)
+    figure.tight_layout()
+    labelled = max((ax.get_legend_handles_labels() for ax in axes[0]), key=lambda found: len(found[0]))
+    if labelled[0]:  # below the panels, where a long list hides no curve
+        figure.legend(*labelled, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=min(3, len(labelled[0])),
+                      fontsize=8, frameon=False)
+    return figure
 
 
 def ablation_figure(table: Table, path: str | Path) -> Path | None:
     """P/R per parameter value, one panel per parameter; reported rows dashed. None without rows."""
+    figure = ablation_plot(table)
+    return None if figure is None else _save(figure, Path(path))
+
+
+def ablation_plot(table: Table):
+    """The figure of :func:`ablation_figure` (a matplotlib Figure), None without rows."""
     frame = table.frame
     if frame.empty:
         return None
@@ -93,30 +168,36 @@ def ablation_figure(table: Table, path: str | Path) -> Path | None:
     handles, labels = axes[0][0].get_legend_handles_labels()
     figure.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, bbox_to_anchor=(0.5, -0.08))
     figure.tight_layout()
-    return _save(figure, Path(path))
+    return figure
 
 
 def _is_number(value) -> bool:
     return isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
 
 
+def hypothesis_probabilities(scores: np.ndarray) -> np.ndarray:
+    """Hypothesis probabilities for the SO(3) plots: the scores clipped at 0, normalised (uniform if all 0)."""
+    clipped = np.clip(np.asarray(scores, dtype=float), 0.0, None)
+    return clipped / clipped.sum() if clipped.sum() > 0 else np.full(len(clipped), 1.0 / max(1, len(clipped)))
+
+
 def pick_instances(instances: pd.DataFrame, count: int) -> pd.DataFrame:
-    """The ``count`` target instances with the largest GT sets (most ambiguous), one per object
-    first (then the next largest of any object); ties by scene, image, gt_id. Deterministic."""
-    if instances.empty or count <= 0:
-        return instances.iloc[:0]
-    ordered = instances.sort_values(["gt_poses", "scene_id", "im_id", "gt_id"],
-                                    ascending=[False, True, True, True], kind="stable")
-    first = ordered.drop_duplicates("obj_id")
-    rest = ordered.drop(first.index)
-    return pd.concat([first, rest]).head(count)
+    """The instances drawn as SO(3) plots: :func:`~bopdist_eval.data.instance_records.most_ambiguous`
+    (the rule the harness keeps its image crops by)."""
+    return most_ambiguous(instances, count)
 
 
 def so3_instance_figure(path: str | Path, R_gt: np.ndarray, panels, title: str = "", axis: str = "x") -> Path:
     """One instance: GT, then each method's hypotheses with the GT circles, side by side."""
+    return _save(so3_plot(R_gt, panels, title, axis), Path(path))
+
+
+def so3_plot(R_gt: np.ndarray, panels, title: str = "", axis: str = "x", gt_panel: bool = True):
+    """The figure of :func:`so3_instance_figure` (a matplotlib Figure); ``gt_panel`` False: no GT-alone
+    panel (each method's panel shows the GT circles too)."""
     from bopdist_eval.report.so3 import so3_figure
 
-    return _save(so3_figure(panels, R_gt, title, axis), Path(path))
+    return so3_figure(panels, R_gt, title, axis, gt_panel)
 
 
 #: BOP'24 error types, in the order of the figure's columns, with their panel titles.

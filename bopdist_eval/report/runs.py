@@ -8,7 +8,10 @@ plots all come from there. The report never opens a dataset, a GT source or pred
 run folder from before the records is refused, with the command that writes them (rerun ``bopdist
 eval`` with the same --out: it resumes from its cache). A score JSON of ``bopdist score`` /
 ``score-distrib`` can stand in for a run (entries of the same method merge: the distribution
-numbers from one file, the single-pose ones from another), without per-instance numbers.
+numbers from one file, the single-pose ones from another, the BOP'24 ones from a third), without
+per-instance numbers. A score of ``--compare`` carries its score under BOP's GT as "bop_gt"
+(:meth:`Run.scores_by_gt`: the leaderboards under both GT sources and the rank changes). A run
+folder's image crops (crops/, :mod:`bopdist_eval.data.instance_crops`) are read too, when it has them.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bopdist_eval.data.instance_crops import InstanceCrops, read_crops
 from bopdist_eval.data.instance_records import MEAN_COLUMNS, InstanceRecords, read_instance_records
 from bopdist_eval.data.results import ResultName
 from bopdist_eval.io import DataFileError, read_json
@@ -31,9 +35,11 @@ INSTANCE_COLUMNS = ("scene_id", "im_id", "gt_id", "obj_id", "predictions", "gt_p
 
 @dataclass
 class Run:
-    """One method's numbers. distrib / single: the SPEC §6 / §4 JSONs (None when absent);
-    config: config.json of a run folder (None for score JSONs); records: its per-instance records
-    (None for score JSONs); path: the run folder or JSON file."""
+    """One method's numbers. distrib / single / detection: the SPEC §6 / §4 / §4b (BOP'24) JSONs
+    (None when absent); config: config.json of a run folder (None for score JSONs); records: its
+    per-instance records (None for score JSONs); crops: its image crops (None: a score JSON, or a run
+    folder from before them; crops_problem: why a crops index could not be read); path: the run
+    folder or JSON file."""
 
     name: str
     path: Path
@@ -43,6 +49,9 @@ class Run:
     timing: dict | None = None
     sources: list[Path] = field(default_factory=list)
     records: InstanceRecords | None = None
+    detection: dict | None = None
+    crops: InstanceCrops | None = None
+    crops_problem: str | None = None
 
     @property
     def is_run_folder(self) -> bool:
@@ -88,10 +97,22 @@ class Run:
 
     @property
     def gt(self) -> str:
-        for scores in (self.distrib, self.single):
+        for scores in (self.distrib, self.single, self.detection):
             if scores is not None and "gt" in scores:
                 return str(scores["gt"])
         return "-"
+
+    def scores_by_gt(self, kind: str) -> dict[str, dict]:
+        """GT source name -> the run's "distrib" or "single" scores under it: its own, and the BOP GT
+        score a ``--compare`` score carries ("bop_gt")."""
+        scores = self.distrib if kind == "distrib" else self.single
+        if scores is None:
+            return {}
+        out = {str(scores.get("gt", "-")): scores}
+        other = scores.get("bop_gt")
+        if isinstance(other, dict) and str(other.get("gt", "bop")) not in out:
+            out[str(other.get("gt", "bop"))] = other
+        return out
 
 
 def _read_scores(path: Path) -> dict:
@@ -117,15 +138,25 @@ def load_run(path: str | Path, label: str | None = None) -> Run:
         records = read_instance_records(path)
         if distrib is not None:
             _check_records(path, records, distrib)
+        try:
+            crops, crops_problem = read_crops(path), None
+        except DataFileError as error:  # crops are pictures: the report shows the problem beside the plots
+            crops, crops_problem = None, str(error)
         return Run(label or str(config.get("method", path.name)), path, distrib, single, config, timing, [path],
-                   records)
+                   records, crops=crops, crops_problem=crops_problem)
     if not path.exists():
         raise DataFileError(f"{path}: run folder or score JSON not found")
     scores = _read_scores(path)
     name = label or ResultName.parse(path).method
+    if scores.get("protocol") == "bop24":
+        return Run(name, path, detection=scores, sources=[path])
     if "mpd" in scores:
         return Run(name, path, distrib=scores, sources=[path])
     return Run(name, path, single=scores, sources=[path])
+
+
+#: The kinds of scores a Run holds; score JSONs of one method merge when no kind is in both.
+SCORE_KINDS = ("distrib", "single", "detection")
 
 
 def _check_records(path: Path, records, distrib: dict) -> None:
@@ -160,10 +191,11 @@ def load_runs(paths, labels: dict[str, str] | None = None) -> list[Run]:
         label = labels.get(str(path)) or resolved_labels.get(str(Path(path).resolve()))
         run = load_run(path, label)
         same = next((r for r in runs if r.name == run.name and r.config is None and run.config is None
-                     and (r.distrib is None) != (run.distrib is None)), None)
+                     and not any(getattr(r, kind) is not None and getattr(run, kind) is not None
+                                 for kind in SCORE_KINDS)), None)
         if same is not None:
-            same.distrib = same.distrib or run.distrib
-            same.single = same.single or run.single
+            for kind in SCORE_KINDS:
+                setattr(same, kind, getattr(same, kind) or getattr(run, kind))
             same.sources += run.sources
             continue
         if any(r.name == run.name for r in runs):

@@ -108,20 +108,23 @@ def colour_wheel(ax, cmap: str = "hsv") -> None:
 
 
 def so3_figure(panels: list[tuple[str, np.ndarray | None, np.ndarray | None]], R_gt: np.ndarray, title: str = "",
-               axis: str = "x"):
-    """A figure: GT alone, then one Mollweide panel per method (predictions + GT circles), and the
-    colour wheel. panels: [(method, R (n, 3, 3), probabilities (n,) or None)]. Returns the Figure."""
+               axis: str = "x", gt_panel: bool = True):
+    """A figure: GT alone (unless ``gt_panel`` is False: the method panels show the GT circles too),
+    then one Mollweide panel per method (predictions + GT circles), and the colour wheel.
+    panels: [(method, R (n, 3, 3), probabilities (n,) or None)]. Returns the Figure."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    columns = 1 + len(panels)
+    first = 1 if gt_panel else 0
+    columns = first + len(panels)
     figure = plt.figure(figsize=(4.2 * columns + 1.2, 3.2))
     grid = figure.add_gridspec(1, columns + 1, width_ratios=[1] * columns + [0.28])
-    axes = figure.add_subplot(grid[0, 0], projection="mollweide")
-    plot_rotations(axes, None, None, R_gt, f"GT ({len(R_gt)} poses)", axis)
-    for column, (name, R_pred, probabilities) in enumerate(panels, start=1):
+    if gt_panel:
+        axes = figure.add_subplot(grid[0, 0], projection="mollweide")
+        plot_rotations(axes, None, None, R_gt, f"GT ({len(R_gt)} poses)", axis)
+    for column, (name, R_pred, probabilities) in enumerate(panels, start=first):
         axes = figure.add_subplot(grid[0, column], projection="mollweide")
         count = 0 if R_pred is None else len(R_pred)
         plot_rotations(axes, R_pred, probabilities, R_gt, f"{name} ({count} hyp.)", axis)

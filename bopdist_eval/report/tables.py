@@ -10,6 +10,7 @@ of a run folder, a score JSON or a sweep.json (:mod:`bopdist_eval.report.runs`).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,7 +36,8 @@ class Table:
     whose equal values form a block for bold and shading (empty: the whole table); shade: red cell
     shading by rank within each block (darker = better); rule_between: a column whose change of
     value starts a new block of rows (a \\midrule in LaTeX); intervals: column -> (low, high)
-    columns of its confidence interval.
+    columns of its confidence interval; formats: column -> the format spec of its numbers where
+    the default (``decimals`` for the best-marked columns, else ``g``) does not fit.
     """
 
     name: str
@@ -48,6 +50,7 @@ class Table:
     rule_between: str | None = None
     intervals: dict[str, tuple[str, str]] = field(default_factory=dict)
     decimals: int = 3
+    formats: dict[str, str] = field(default_factory=dict)
 
 
 def _flat_mean(value: float, thresholds) -> float:
@@ -282,3 +285,130 @@ def per_visibility_table(instance_tables: dict[str, pd.DataFrame], edges=VISIBIL
     return Table("per_visibility", "Per visibility bin (visib_fract of the target instance)", frame,
                  list(frame.columns), best={m: "max" for m in [*DISTRIBUTION_METRICS, "rank_score"]},
                  groups=["visib_fract"], rule_between="visib_fract")
+
+
+def _ranked(frame: pd.DataFrame, key: str) -> pd.DataFrame:
+    """``frame`` with a first column "rank" (competition ranks of ``key``, largest first; rows
+    without a value last, unranked), sorted by it."""
+    values = pd.to_numeric(frame[key], errors="coerce").to_numpy(dtype=float)
+    ranks = competition_ranks(np.where(np.isnan(values), -np.inf, values))
+    frame.insert(0, "rank", pd.array([r if not np.isnan(v) else pd.NA for r, v in zip(ranks, values)], dtype="Int64"))
+    return frame.sort_values("rank", kind="stable", na_position="last").reset_index(drop=True)
+
+
+def bop19_table(runs: list[Run], types: dict[str, str] | None = None, reported: bool = False) -> Table:
+    """The BOP'19 leaderboard: AR as each score defines it (the mean of AR_MSSD and AR_MSPD, and of
+    AR_VSD where the score computed VSD), its terms, best first. A run folder's row is its best pose
+    (single.json); published rows (Table II, BOP-Distrib GT) give their AVG as AR."""
+    types = types or {}
+    rows = []
+    if reported:
+        rows += [{"method": r["method"], "source": "reported", "type": r["type"], "boxes": r["boxes"],
+                  "dataset": REPORTED_DATASET, "gt": "bop-distrib", "AR": r["AVG"], "AR_MSSD": r["MSSD"],
+                  "AR_MSPD": r["MSPD"], "AR_VSD": np.nan} for r in REPORTED_BEST_POSE]
+    for run in runs:
+        if run.single is None:
+            continue
+        single = run.single
+        terms = {f"AR_{m.upper()}": float(single[m]["AR"]) for m in ("mssd", "mspd", "vsd") if m in single}
+        rows.append({"method": run.name, "source": "measured", "type": types.get(run.name, "-"),
+                     "boxes": run.box_source, "dataset": run.dataset_name, "gt": str(single.get("gt", run.gt)),
+                     "AR": float(single.get("AR", np.mean(list(terms.values())))), "AR_VSD": np.nan, **terms})
+    columns = ["method", "source", "type", "boxes", "dataset", "gt", "AR", "AR_MSSD", "AR_MSPD", "AR_VSD"]
+    frame = _ranked(pd.DataFrame(rows, columns=columns), "AR")
+    return Table("bop19", "BOP'19 single pose: AR = mean(AR_MSSD, AR_MSPD), with AR_VSD where the score has it "
+                          "(a run folder: its best-scored pose per instance); best first",
+                 frame, ["rank", *columns], best={m: "max" for m in ("AR", "AR_MSSD", "AR_MSPD", "AR_VSD")})
+
+
+#: BOP'24 leaderboard columns: the reference's keys (scores_bop24.json).
+BOP24_COLUMNS = ("bop24_mAP", "bop24_mAP_mssd", "bop24_mAP_mspd", "bop24_mAP_mssd_mm", "bop24_average_time_per_image")
+
+
+def bop24_table(runs: list[Run]) -> Table:
+    """The BOP'24 6D-detection leaderboard of the runs with a BOP'24 score: bop24_mAP (mean of the
+    MSSD and MSPD mAPs), each error type's mAP and the average time per image (s; -1: unknown)."""
+    rows = [{"method": run.name, "dataset": run.dataset_name, "gt": run.gt,
+             **{c: float(run.detection.get(c, np.nan)) for c in BOP24_COLUMNS},
+             "skipped_rows": run.detection.get("skipped_rows", np.nan)}
+            for run in runs if run.detection is not None]
+    columns = ["method", "dataset", "gt", *BOP24_COLUMNS, "skipped_rows"]
+    frame = _ranked(pd.DataFrame(rows, columns=columns), "bop24_mAP")
+    frame["skipped_rows"] = frame["skipped_rows"].astype("Int64")
+    return Table("bop24", "BOP'24 6D detection: mAP (mean of the MSSD and MSPD mAPs), best first", frame,
+                 ["rank", *columns], best={c: "max" for c in BOP24_COLUMNS[:4]}, decimals=4,
+                 formats={"bop24_average_time_per_image": ".3f"})
+
+
+def _compared_value(kind: str, scores: dict) -> float:
+    """What a GT comparison ranks by: a distribution score's rank_score (mean4), a BOP'19 score's AR."""
+    if kind == "single":
+        return float(scores["AR"])
+    if "rank_score" in scores:
+        return float(scores["rank_score"])
+    return rank_score({f"{k}_{m.upper()}": float(scores[m][k]) for m in ("mpd", "msd") for k in ("P", "R")})
+
+
+GT_SOURCES = ("bop", "bop-distrib")
+
+
+def gt_comparison_table(runs: list[Run], kind: str = "distrib") -> Table:
+    """The same runs under both GT sources, BOP's global symmetries and the image-wise BOP-Distrib
+    sets (SPEC §5): per GT the rank and the value ranked by (kind "distrib": rank_score, mean4; "single":
+    AR), and the rank change (rank under bop minus rank under bop-distrib: positive = moved up).
+    Rows: the runs whose scores hold both (a ``--compare`` score, :meth:`Run.scores_by_gt`), and pairs
+    of run folders that differ in their GT source only (``bopdist eval --gt bop`` and ``--gt
+    bop-distrib`` of one method; the row is named after the bop-distrib one), ranked among themselves;
+    ordered by the bop-distrib rank."""
+    column = "rank_score" if kind == "distrib" else "AR"
+    rows = []
+    for run in runs:
+        by_gt = run.scores_by_gt(kind)
+        if all(gt in by_gt for gt in GT_SOURCES):
+            rows.append({"method": run.name, "dataset": run.dataset_name,
+                         **{f"{column} [{gt}]": _compared_value(kind, by_gt[gt]) for gt in GT_SOURCES}})
+    for pair in _gt_pairs(runs, kind):
+        rows.append({"method": pair[GT_SOURCES[1]].name, "dataset": pair[GT_SOURCES[1]].dataset_name,
+                     **{f"{column} [{gt}]": _compared_value(kind, pair[gt].scores_by_gt(kind)[gt])
+                        for gt in GT_SOURCES}})
+    frame = pd.DataFrame(rows, columns=["method", "dataset", *(f"{column} [{gt}]" for gt in GT_SOURCES)])
+    for gt in GT_SOURCES:
+        ranks = competition_ranks(frame[f"{column} [{gt}]"].to_numpy(dtype=float)) if len(frame) else []
+        frame.insert(frame.columns.get_loc(f"{column} [{gt}]"), f"rank [{gt}]", pd.array(ranks, dtype="Int64"))
+    frame["rank change"] = (frame[f"rank [{GT_SOURCES[0]}]"] - frame[f"rank [{GT_SOURCES[1]}]"]).astype("Int64")
+    frame = frame.sort_values(f"rank [{GT_SOURCES[1]}]", kind="stable").reset_index(drop=True)
+    what = "distribution P/R (mean4)" if kind == "distrib" else "BOP'19 AR"
+    return Table(f"gt_comparison_{kind}", f"{what} under BOP's GT (global symmetries) and BOP-Distrib's (image-wise "
+                                          "GT sets), and the rank change (positive: moved up under BOP-Distrib)",
+                 frame, list(frame.columns), best={f"{column} [{gt}]": "max" for gt in GT_SOURCES})
+
+
+def _gt_pairs(runs: list[Run], kind: str) -> list[dict[str, Run]]:
+    """Run folders of the same configuration (config.json without the harness's GT choice) scored under
+    both GT sources: [{gt: run}], in the order of the runs (the first of each GT when there are more)."""
+    groups: dict[str, dict[str, Run]] = {}
+    for run in runs:
+        by_gt = run.scores_by_gt(kind)
+        if run.config is None or len(by_gt) != 1:
+            continue
+        config = {**run.config, "harness": {k: v for k, v in (run.config.get("harness") or {}).items() if k != "gt"}}
+        groups.setdefault(json.dumps(config, sort_keys=True), {}).setdefault(next(iter(by_gt)), run)
+    return [group for group in groups.values() if all(gt in group for gt in GT_SOURCES)]
+
+
+def detection_per_object_table(run: Run) -> Table:
+    """Per object of a BOP'24 score: its GT instances (targets), evaluated estimates and AP (mean over
+    the thresholds) under each error type."""
+    detection = run.detection or {}
+    objects = (detection.get("mssd") or {}).get("objects") or {}
+    rows = []
+    for obj_id, entry in objects.items():
+        row = {"obj_id": int(obj_id), "targets": entry.get("targets"), "estimates": entry.get("estimates")}
+        for name, column in (("mssd", "AP_MSSD"), ("mspd", "AP_MSPD"), ("mssd_mm", "AP_MSSD_mm")):
+            found = ((detection.get(name) or {}).get("objects") or {}).get(obj_id) or {}
+            row[column] = float(found.get("AP", np.nan))
+        rows.append(row)
+    frame = pd.DataFrame(rows, columns=["obj_id", "targets", "estimates", "AP_MSSD", "AP_MSPD", "AP_MSSD_mm"])
+    frame = frame.sort_values("obj_id", kind="stable").reset_index(drop=True)
+    return Table("per_object_bop24", "Per object: BOP'24 AP (mean over the thresholds) per error type", frame,
+                 list(frame.columns), best={c: "max" for c in ("AP_MSSD", "AP_MSPD", "AP_MSSD_mm")})

@@ -1,4 +1,4 @@
-"""Fake run and sweep folders with known numbers for the report tests."""
+"""Fake run and sweep folders with known numbers for the report tests, and a method that makes real ones."""
 
 from __future__ import annotations
 
@@ -7,8 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from PIL import Image
 
+from bopdist_eval.api import Method, PosePrediction
 from bopdist_eval.data.instance_records import record_columns, threshold_column, write_records
+from tests.conftest import rot_z
 
 MSD_THRESHOLDS = [0.05 * i for i in range(1, 11)]
 MPD_THRESHOLDS = [5.0 * i for i in range(1, 11)]
@@ -89,3 +92,36 @@ def make_sweep(root: Path, rows: list[dict]) -> Path:
     (path / "sweep.json").write_text(json.dumps({"method": "corr2distrib", "grid": "paper", "values": values,
                                                  "configurations": rows}))
     return path
+
+
+QUARTER = [rot_z(k * np.pi / 2) for k in range(4)]
+
+
+class FixedPoses(Method):
+    """A test double: "distrib" returns the 4-fold set of gt 0, a wrong pose for gt 1 and the GT
+    pose of gt 2; "single" the GT pose of each instance."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def predict(self, request):
+        gt = self.dataset.scene_gt(request.scene_id)[request.im_id][request.inst_id]
+        if self.name == "single-method":
+            return PosePrediction(gt.R[None], gt.t[None], np.ones(1))
+        if request.inst_id == 0:
+            return PosePrediction(np.stack([gt.R @ q for q in QUARTER]), np.repeat(gt.t[None], 4, axis=0),
+                                  np.array([0.9, 0.8, 0.7, 0.6]))
+        if request.inst_id == 1:
+            return PosePrediction((rot_z(1.0) @ gt.R)[None], (gt.t + 50)[None], np.array([0.5]))
+        return PosePrediction(gt.R[None], gt.t[None], np.ones(1))
+
+
+def with_images(dataset) -> None:
+    """The tiny dataset plus what `bopdist eval` crops from: an RGB image and GT boxes."""
+    scene = dataset.scene_path(1)
+    (scene / "rgb").mkdir()
+    Image.fromarray(np.zeros((540, 720, 3), dtype=np.uint8)).save(scene / "rgb" / "000000.png")
+    info = json.loads((scene / "scene_gt_info.json").read_text())
+    for entry in info["0"]:
+        entry["bbox_visib"] = [300, 200, 100, 100]
+    (scene / "scene_gt_info.json").write_text(json.dumps(info))

@@ -3,55 +3,19 @@ harness writes, tables and figures read from them only, the CLI."""
 
 from __future__ import annotations
 
-import json
 import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
-from PIL import Image
 
-from bopdist_eval.api import Method, PosePrediction
 from bopdist_eval.data.instance_records import read_instance_records
 from bopdist_eval.data.results import read_results
 from bopdist_eval.evaluate.harness import EvalParams, run_evaluation
 from bopdist_eval.io import DataFileError
 from bopdist_eval.report.build import ReportParams, write_report
 from bopdist_eval.report.runs import load_runs
-from tests.conftest import rot_z
-
-QUARTER = [rot_z(k * np.pi / 2) for k in range(4)]
-
-
-class FixedPoses(Method):
-    """A test double: "distrib" returns the 4-fold set of gt 0, a wrong pose for gt 1 and the GT
-    pose of gt 2; "single" the GT pose of each instance."""
-
-    def __init__(self, name: str):
-        self.name = name
-
-    def predict(self, request):
-        gt = self.dataset.scene_gt(request.scene_id)[request.im_id][request.inst_id]
-        if self.name == "single-method":
-            return PosePrediction(gt.R[None], gt.t[None], np.ones(1))
-        if request.inst_id == 0:
-            return PosePrediction(np.stack([gt.R @ q for q in QUARTER]), np.repeat(gt.t[None], 4, axis=0),
-                                  np.array([0.9, 0.8, 0.7, 0.6]))
-        if request.inst_id == 1:
-            return PosePrediction((rot_z(1.0) @ gt.R)[None], (gt.t + 50)[None], np.array([0.5]))
-        return PosePrediction(gt.R[None], gt.t[None], np.ones(1))
-
-
-def _with_images(dataset) -> None:
-    """The tiny dataset plus what `bopdist eval` crops from: an RGB image and GT boxes."""
-    scene = dataset.scene_path(1)
-    (scene / "rgb").mkdir()
-    Image.fromarray(np.zeros((540, 720, 3), dtype=np.uint8)).save(scene / "rgb" / "000000.png")
-    info = json.loads((scene / "scene_gt_info.json").read_text())
-    for entry in info["0"]:
-        entry["bbox_visib"] = [300, 200, 100, 100]
-    (scene / "scene_gt_info.json").write_text(json.dumps(info))
-
+from tests.report.helpers import FixedPoses, with_images as _with_images
 
 @pytest.fixture
 def run_folders(tiny_dataset, tmp_path):

@@ -402,7 +402,7 @@ def _folder_with_killed_run(tmp: Path) -> list[str]:
 
 #: The files a folder score run of the kit's submission writes into out/ (a rerun replaces them).
 _OUT_FILES = ("out/gt_lmo-test.json", "out/gt_lmo-test.csv", "out/shifted_lmo-test.json", "out/shifted_lmo-test.csv",
-              "out/leaderboard.csv", "out/.bopdist-outputs.json")
+              "out/leaderboard.csv", "out/report.html", "out/.bopdist-outputs.json")
 
 
 def _out_of_killed_run(tmp: Path) -> list[str]:
@@ -423,6 +423,14 @@ def _users_leaderboard_in_out(tmp: Path) -> list[str]:
     write_submission(tmp / "subs" / "shifted_lmo-test.csv", submission_rows(_shifted_rows))
     (tmp / "out").mkdir()
     (tmp / "out" / "leaderboard.csv").write_text("method,rank_note\nmine,best so far\n")
+    return _score("subs", "--out", "out")
+
+
+def _users_page_in_out(tmp: Path) -> list[str]:
+    _dataset_and_submission(tmp)
+    write_submission(tmp / "subs" / "shifted_lmo-test.csv", submission_rows(_shifted_rows))
+    (tmp / "out").mkdir()
+    (tmp / "out" / "report.html").write_text("<p>my notes</p>\n")
     return _score("subs", "--out", "out")
 
 
@@ -562,6 +570,9 @@ CASES = [
     Case("score/out-over-users-leaderboard", AREA, "--out DIR where DIR/leaderboard.csv is someone's table with "
          "columns method,rank_note (replaced before)", _users_leaderboard_in_out, "error",
          pattern=r"would replace out/leaderboard\.csv, an existing file that this command did not write"),
+    Case("score/out-over-users-page", AREA, "--out DIR where DIR/report.html is someone's page (the leaderboard's "
+         "page goes there)", _users_page_in_out, "error",
+         pattern=r"would replace out/report\.html, an existing file that this command did not write"),
     Case("score/out-upper-case-json", AREA, "--out sub/M.JSON is one file (it became a folder before)",
          _score_out_upper_case_json, "ok", check=_check_upper_case_json),
     Case("score/out-csv-file-name", OUT_AREA, "--out res.csv (a file name) became a folder res.csv/",
@@ -686,7 +697,23 @@ def _tables_rerun(drop_manifests: bool) -> callable:
 _TABLES_OUT = tuple(f"res/tables/{name}.{suffix}" for name in ("distribution", "best_pose", "ablation", "per_object",
                                                                  "per_visibility") for suffix in ("csv", "md", "tex")) \
     + ("res/tables/tables.tex", "res/figures/pr_curves.png", "res/tables/.bopdist-outputs.json",
-       "res/figures/.bopdist-outputs.json")
+       "res/figures/.bopdist-outputs.json", "res/report.html", "res/.bopdist-outputs.json")
+
+
+def _tables_beside_score_outputs(tmp: Path) -> list[str]:
+    """tables --out scores, the folder of a score --out scores/x.json: the page joins the folder's manifest
+    beside score's entry, and a rerun of that score still replaces its own files."""
+    _dataset_and_submission(tmp)
+    _run_first(tmp, _score(SUB, "--out", "scores/gt_lmo-test.json"))
+    _run_first(tmp, ["tables", "scores/gt_lmo-test.json", "--out", "scores", "--bootstrap", "0", "--quiet"])
+    return _score(SUB, "--out", "scores/gt_lmo-test.json")
+
+
+def _check_tables_beside_score_outputs(tmp: Path, outcome) -> None:
+    manifest = _read(tmp, "scores/.bopdist-outputs.json")
+    assert manifest["written_by"] == "bopdist score" and manifest["files"] == ["gt_lmo-test.csv", "gt_lmo-test.json"]
+    assert manifest["others"] == {"bopdist tables": {"complete": True, "files": ["report.html"]}}
+    assert (tmp / "scores" / "report.html").read_text().startswith("<!DOCTYPE html>")
 
 
 def _check_tables_rerun(tmp: Path, outcome) -> None:
@@ -705,6 +732,13 @@ CASES += [
     Case("tables/out-over-users-figure", AREA, "tables --out res where res/figures/pr_curves.png is someone's "
          "file, not a PNG (replaced before)", _tables_over_users_file("figures/pr_curves.png", "my sketch\n"),
          "error", pattern=r"res/figures/pr_curves\.png: an existing file that bopdist tables did not write"),
+    Case("tables/out-over-users-page", AREA, "tables --out res where res/report.html is someone's page (the "
+         "report's page goes there)", _tables_over_users_file("report.html", "<p>my notes</p>\n"), "error",
+         pattern=r"res/report\.html: an existing file that bopdist tables did not write"),
+    Case("tables/out-beside-score-outputs", AREA, "tables --out DIR where DIR holds score's outputs and manifest: "
+         "the page is listed beside them, and score still replaces its own files (its manifest's owner was taken "
+         "over otherwise)", _tables_beside_score_outputs, "ok", check=_check_tables_beside_score_outputs,
+         rewrites=("scores/gt_lmo-test.json", "scores/gt_lmo-test.csv", "scores/.bopdist-outputs.json")),
     Case("tables/rerun-over-own-outputs", AREA, "tables into the folder of an earlier tables run (its manifests "
          "list the files): replaced, a user's file beside kept", _tables_rerun(False), "ok",
          check=_check_tables_rerun, rewrites=_TABLES_OUT),

@@ -58,8 +58,9 @@ for line in sys.stdin:  # one run per line: the write to stall in; each run a fo
     print(f"done {os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])}", flush=True)
 '''
 METHODS = 4
-#: the per-file JSON and CSV of each method, the leaderboard, the manifest twice (incomplete, complete)
-WRITES = 2 * METHODS + 3
+#: the per-file JSON and CSV of each method, the page (report.html), the leaderboard, the manifest twice
+#: (incomplete, complete)
+WRITES = 2 * METHODS + 4
 
 
 def _write_submissions(folder: Path, version: int) -> None:
@@ -142,8 +143,8 @@ def test_killed_folder_score_is_marked_and_the_rerun_is_identical(tmp_path):
 
     wrapper = tmp_path / "stalling_bopdist.py"
     wrapper.write_text(WRAPPER)
-    # One kill in each phase: the first manifest (incomplete), a per-file score, the leaderboard or the
-    # last manifest (complete); the write within the phase drawn from a seeded generator.
+    # One kill in each phase: the first manifest (incomplete), a per-file score, the page, the leaderboard or
+    # the last manifest (complete); the write within the phase drawn from a seeded generator.
     rng = np.random.default_rng(13)
     writes = [1, int(rng.integers(2, 2 * METHODS + 2)), int(rng.integers(2 * METHODS + 2, WRITES + 1))]
 
