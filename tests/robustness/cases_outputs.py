@@ -418,20 +418,21 @@ def _check_out_completed(tmp: Path, outcome) -> None:
     _check_folder_valid(tmp, outcome)
 
 
-def _users_leaderboard_in_out(tmp: Path) -> list[str]:
+def _users_file_in_out(tmp: Path, name: str, text: str) -> list[str]:
+    """Two submissions scored into an --out folder that already holds a user's file ``name``."""
     _dataset_and_submission(tmp)
     write_submission(tmp / "subs" / "shifted_lmo-test.csv", submission_rows(_shifted_rows))
     (tmp / "out").mkdir()
-    (tmp / "out" / "leaderboard.csv").write_text("method,rank_note\nmine,best so far\n")
+    (tmp / "out" / name).write_text(text)
     return _score("subs", "--out", "out")
+
+
+def _users_leaderboard_in_out(tmp: Path) -> list[str]:
+    return _users_file_in_out(tmp, "leaderboard.csv", "method,rank_note\nmine,best so far\n")
 
 
 def _users_page_in_out(tmp: Path) -> list[str]:
-    _dataset_and_submission(tmp)
-    write_submission(tmp / "subs" / "shifted_lmo-test.csv", submission_rows(_shifted_rows))
-    (tmp / "out").mkdir()
-    (tmp / "out" / "report.html").write_text("<p>my notes</p>\n")
-    return _score("subs", "--out", "out")
+    return _users_file_in_out(tmp, "report.html", "<p>my notes</p>\n")
 
 
 def _score_out_upper_case_json(tmp: Path) -> list[str]:
