@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import threading
+import weakref
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -138,16 +139,21 @@ _EPS32 = float(np.finfo(np.float32).eps)
 
 
 class _Arena(threading.local):
-    """Per-thread float32 buffers by name, grown as needed and kept: see :class:`VertexProjections`."""
+    """Per-thread float32 buffers by name, grown as needed and kept: see :class:`VertexProjections`.
+    A buffer is lent to one object at a time: while its holder lives (re-entry, a second object of
+    the same name), the next one gets fresh memory instead of the same rows."""
 
     def __init__(self):
-        self.buffers: dict[tuple[str, str], np.ndarray] = {}
+        self.buffers: dict[tuple[str, str], tuple[np.ndarray, weakref.ref | None]] = {}
 
-    def array(self, name: tuple[str, str], shape: tuple[int, ...]) -> np.ndarray:
+    def array(self, name: tuple[str, str], shape: tuple[int, ...], holder: object) -> np.ndarray:
         size = math.prod(shape)
-        buffer = self.buffers.get(name)
+        buffer, lent_to = self.buffers.get(name, (None, None))
+        if lent_to is not None and lent_to() not in (None, holder):
+            return np.empty(shape, dtype=np.float32)
         if buffer is None or len(buffer) < size:
-            buffer = self.buffers[name] = np.empty(size, dtype=np.float32)
+            buffer = np.empty(size, dtype=np.float32)
+        self.buffers[name] = (buffer, weakref.ref(holder))
         return buffer[:size].reshape(shape)
 
 
@@ -187,7 +193,7 @@ class VertexProjections:
         layout = {"pixels": (count, 2, self.size), "depths": (count, self.size), "box_low": (count, 2, clusters),
                   "box_high": (count, 2, clusters)}
         for name, shape in layout.items():
-            array = np.empty(shape, dtype=np.float32) if arena is None else _ARENA.array((arena, name), shape)
+            array = np.empty(shape, dtype=np.float32) if arena is None else _ARENA.array((arena, name), shape, self)
             setattr(self, name, array)
         self.pixel_error = np.empty(count)
         self.depth_error = np.empty(count)

@@ -372,3 +372,20 @@ def test_a_far_pose_below_the_float32_limit_weakens_only_its_own_bounds(cloud):
     # The same (median) centre for the 20 sane poses up to its float32 rounding: bounds agree to a few um.
     np.testing.assert_allclose(with_far[:-1], without, atol=0.05)
     assert np.median(without) > 1.0  # and they do prune (not all 0)
+
+
+def test_two_live_projections_of_one_arena_name_do_not_share_rows():
+    rng = np.random.default_rng(13)
+    geometry = ModelGeometry.from_points(rng.normal(size=(300, 3)) * 30.0, diameter=150.0)
+    zero = np.zeros(1, dtype=np.int64)
+    a, b = random_poses(rng, 4), random_poses(rng, 4, center=(50.0, 0.0, 900.0))
+    first = VertexProjections(a, geometry.hull, zero, K, arena="test")
+    first.ensure(np.arange(4))
+    before = first.pixels.copy()
+    second = VertexProjections(b, geometry.hull, zero, K, arena="test")  # while the first lives
+    second.ensure(np.arange(4))
+    assert np.array_equal(first.pixels, before) and not np.shares_memory(first.pixels, second.pixels)
+    del first, second
+    third = VertexProjections(a, geometry.hull, zero, K, arena="test")  # the buffer is free again
+    third.ensure(np.arange(4))
+    assert np.array_equal(third.pixels, before)
