@@ -63,12 +63,13 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -c "from bopdist_eval.metrics.pose_distances import compile_kernels; compile_kernels()"
 	touch $@
 
+# One pytest worker per core (pytest-xdist): the suite is about 10 CPU minutes, most of it end-to-end runs.
 test: install
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto
 
 # Slow end-to-end checks (not part of `make test`).
 test-slow: install
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -n auto -m slow
 
 bench: install
 	$(PY) bench/bench_score_slice.py

@@ -520,6 +520,7 @@ def annotated_tiny(tmp_path_factory, tiny_synth_root):
     return root, printed.getvalue()
 
 
+@pytest.mark.slow  # about 1 min: every command end to end (test_score_and_eval_take_the_same_gt_default runs three)
 def test_every_printing_command_fits_100_columns(annotated_tiny, capsys):
     root, annotate_output = annotated_tiny
     bop = ["--bop-path", str(root / "bop")]
