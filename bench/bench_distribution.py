@@ -46,7 +46,7 @@ the pruned curves are recomputed on the same subset for the comparison. The chec
 
 Last stdout line: ``BENCH distribution wall_s=.. instances=.. pairs=.. pairs_per_s=.. workers=..
 msd_exact=.. mpd_exact=.. mpd_hull=.. msd_hull=..`` (exact: pairs evaluated exactly in float64;
-mpd_hull: MPD pairs bounded from hull or cluster vertices; msd_hull: MSD pairs bounded by the
+mpd_hull: MPD pairs bounded from the hull sketch or cluster vertices; msd_hull: MSD pairs bounded by the
 float32 evaluation on the hull), or ``BENCH distribution skipped=1`` when the T-LESS
 models are not available.
 """
@@ -134,6 +134,7 @@ def load_objects(models_dir: Path):
             continue
         geometry = ModelGeometry.from_points(read_ply_vertices(path), info[str(obj_id)]["diameter"])
         geometry.clusters  # noqa: B018 - model preparation (k-means), done once per object, not timed
+        geometry.hull_sketch  # noqa: B018 - the polytopes of the first MPD bounds, likewise
         sym_R, sym_t = symmetry_transforms(synthetic_model_info(SYMMETRY_KIND[obj_id]), SymmetryParams())
         objects[obj_id] = (geometry, sym_R, sym_t)
     return objects

@@ -26,7 +26,7 @@ from bopdist_eval.evaluate.targets import (UNCHECKED, TargetImage, inst_id_probl
                                            target_rows_issues)
 from bopdist_eval.metrics.distribution import curves_from_bins, rank_score
 from bopdist_eval.metrics.matching import MSPD_THRESHOLDS, MSSD_THRESHOLDS
-from bopdist_eval.metrics.pose_distances import NearestBins, PairCounts, PoseDistance, PoseSet
+from bopdist_eval.metrics.pose_distances import NearestBins, Normalise, PairCounts, PoseDistance, PoseSet
 
 #: The distances of the protocol, in the order they are computed (and pose_pairs lists them).
 METRICS = ("msd", "mpd")
@@ -168,10 +168,7 @@ def instance_curves(predictions: PoseSet, gt_set: PoseSet, geometry, K: np.ndarr
     for metric in METRICS:
         thresholds = params.msd_thresholds if metric == "msd" else params.mpd_thresholds
         distance = PoseDistance(metric, geometry, K if metric == "mpd" else None)
-        if metric == "msd":
-            normalise = lambda raw: raw / geometry.diameter  # noqa: E731 - the reference's order
-        else:
-            normalise = lambda raw: width_factor * raw  # noqa: E731
+        normalise = Normalise(geometry.diameter, divide=True) if metric == "msd" else Normalise(width_factor)
         prediction_bins, gt_bins, pairs[metric] = NearestBins(distance, thresholds, normalise)(predictions, gt_set)
         curves[metric] = curves_from_bins(prediction_bins, gt_bins, len(thresholds), weights)
     return curves, pairs

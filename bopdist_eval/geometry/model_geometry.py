@@ -23,6 +23,43 @@ def farthest_point_subset(points: np.ndarray, count: int) -> np.ndarray:
     return np.asarray(chosen, dtype=np.int64)
 
 
+#: Vertices of the hull sketch (ModelGeometry.hull_sketch): spread hull vertices, and support planes
+#: of the enclosing polytope (at most 2 * planes - 4 vertices).
+SKETCH_INNER = 64
+SKETCH_PLANES = 64
+
+
+def _sphere_directions(count: int) -> np.ndarray:
+    """``count`` unit vectors spread evenly over the sphere (Fibonacci lattice): (count, 3)."""
+    k = np.arange(count) + 0.5
+    z = 1 - 2 * k / count
+    angle = np.pi * (3 - np.sqrt(5)) * k
+    radius = np.sqrt(1 - z * z)
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle), z], axis=1)
+
+
+def _enclosing_polytope(hull: np.ndarray) -> np.ndarray:
+    """Vertices of a polytope of ``SKETCH_PLANES`` faces containing the points ``hull`` (H, 3).
+
+    Raises ValueError when the hull of the vertices found does not contain every point (checked
+    against its facets, with no tolerance), QhullError when qhull fails (a flat set).
+    """
+    from scipy.spatial import HalfspaceIntersection
+
+    centre = hull.mean(axis=0)
+    local = hull - centre
+    extent = float(np.abs(local).max())
+    directions = _sphere_directions(SKETCH_PLANES)
+    support = (local @ directions.T).max(axis=0) + 1e-6 * extent
+    halfspaces = np.concatenate([directions, -support[:, None]], axis=1)  # d . x - h <= 0
+    vertices = HalfspaceIntersection(halfspaces, np.zeros(3)).intersections
+    vertices = vertices[ConvexHull(vertices).vertices]
+    facets = ConvexHull(vertices).equations  # n . x + c <= 0 inside
+    if not np.isfinite(vertices).all() or (local @ facets[:, :3].T + facets[:, 3]).max() > 0:
+        raise ValueError("the enclosing polytope does not contain the hull")
+    return vertices + centre
+
+
 @dataclass(frozen=True)
 class ModelGeometry:
     """The point sets one object contributes to MSD/MPD computations.
@@ -68,6 +105,28 @@ class ModelGeometry:
             starts.append(sum(len(v) for v in vertices))
             vertices.append(members)
         return np.concatenate(vertices), np.asarray(starts, dtype=np.int64)
+
+    @cached_property
+    def hull_sketch(self) -> tuple[np.ndarray, np.ndarray]:
+        """Two small vertex sets that bound the hull: (inner (S, 3), outer (O, 3)).
+
+        inner: ``SKETCH_INNER`` spread hull vertices (model points: a maximum over them is a lower
+        bound of one over all points). outer: the vertices of a polytope that contains every
+        point, cut by ``SKETCH_PLANES`` support planes (each moved out by a millionth of the
+        extent), kept only when the hull of those vertices is checked to contain every hull vertex.
+        MPD's first bounds (:class:`~bopdist_eval.metrics.pose_distances.NearestBins`) use them
+        instead of the hull's hundreds or thousands of vertices. Both are the hull itself when
+        it is small, flat, or the outer polytope fails its check.
+        """
+        hull = self.hull
+        if len(hull) <= SKETCH_INNER + 2 * SKETCH_PLANES:
+            return hull, hull
+        inner = hull[np.sort(farthest_point_subset(hull, SKETCH_INNER))]
+        try:
+            outer = _enclosing_polytope(hull)
+        except (QhullError, ValueError):
+            return inner, hull
+        return inner, outer
 
     @classmethod
     def from_points(cls, points: np.ndarray, diameter: float, probe_count: int = 16) -> "ModelGeometry":

@@ -40,13 +40,15 @@ def _low_high(values, start, stop):
 
 
 @numba.njit(**_JIT)
-def project_poses(R, t, K, todo, first, vertices_T, starts, vertex_scale, limit, pixels, depths, box_low, box_high,
-                  pixel_error, depth_error):
-    """Vertices under poses R[todo[k]], t[todo[k]] into storage row first + k, with the rounding bounds.
+def project_poses(R, t, K, indices, slot, first, vertices_T, starts, vertex_scale, limit, pixels, depths, box_low,
+                  box_high, pixel_error, depth_error):
+    """Vertices under the poses R[p], t[p], p in ``indices`` not yet projected (slot[p] < 0), into
+    storage rows first, first + 1, ... in order of first appearance (slot[p] set to the row), with
+    the rounding bounds. Returns the number of poses projected.
 
     R (N, 3, 3), t (N, 3), K (3, 3) float64; vertices_T (4, V) float32 homogeneous vertices (last row
     1); starts (C,) int64 first vertex of each cluster; vertex_scale: max |vertex coordinate|;
-    limit: the float32 safe range (``_FLOAT32_LIMIT``). For pose p = todo[k], row r = first + k,
+    limit: the float32 safe range (``_FLOAT32_LIMIT``). For pose p and its row r,
     with h = [K R | K t] (x; 1) summed left to right in float32: pixels[r] (2, V) = (h_0 / h_2,
     h_1 / h_2), depths[r] (V,) = h_2, box_low / box_high[r] (2, C) per cluster the pixels' minima
     / maxima, and pixel_error[p] / depth_error[p] as documented in VertexProjections (an unsafe
@@ -58,8 +60,14 @@ def project_poses(R, t, K, todo, first, vertices_T, starts, vertex_scale, limit,
     Kt = np.empty(3)
     delta = np.empty(3)
     affine = np.empty((3, 4), dtype=np.float32)
-    for k in range(len(todo)):
-        p, r = todo[k], first + k
+    count = 0
+    for k in range(len(indices)):
+        p = indices[k]
+        if slot[p] >= 0:
+            continue
+        r = first + count
+        slot[p] = r
+        count += 1
         row_sum_max, shift_max = 0.0, 0.0
         for i in range(3):
             for j in range(3):
@@ -111,6 +119,7 @@ def project_poses(R, t, K, todo, first, vertices_T, starts, vertex_scale, limit,
         else:
             pixel_error[p] = np.inf
             depth_error[p] = delta[2] / depth_min + 2 * _EPS32 if safe else np.inf
+    return count
 
 
 @numba.njit(**_JIT)
@@ -294,3 +303,134 @@ def projective_distances(R_a, t_a, R_b, t_b, points_T, K, out):
                 bad = True
             largest = max(largest, value)
         out[k] = np.inf if bad or not math.isfinite(largest) else math.sqrt(largest)
+
+
+# -- The stage loop of NearestBins: which minima are still open, which pairs go one stage deeper --------------
+
+@numba.njit(**_JIT)
+def _normalised(raw, divide, factor):
+    """A raw distance normalised as the reference does: raw / factor (divide) or factor * raw."""
+    return raw / factor if divide else factor * raw
+
+
+@numba.njit(**_JIT)
+def _threshold_bin(raw, divide, factor, thresholds):
+    """numpy.searchsorted(thresholds, normalised, side="right") (NaN: len(thresholds), as numpy sorts it last)."""
+    value = _normalised(raw, divide, factor)
+    if value != value:
+        return len(thresholds)
+    low, high = 0, len(thresholds)
+    while low < high:
+        middle = (low + high) // 2
+        if thresholds[middle] <= value:
+            low = middle + 1
+        else:
+            high = middle
+    return low
+
+
+@numba.njit(**_JIT)
+def _min_nan(current, value):
+    """numpy's minimum: NaN once either is NaN."""
+    return value if (value < current or value != value) else current
+
+
+@numba.njit(**_JIT)
+def open_minima(lower, upper, divide, factor, thresholds, margin, row_up, col_up, open_rows, open_cols):
+    """Row and column minima of the bounds (N, M) and whether each minimum's bin is still open.
+
+    Writes row_up (N,) / col_up (M,) = the minima of upper (numpy's min: NaN propagates), and
+    open_rows / open_cols: the bins of (min lower) (1 - margin) and (min upper) (1 + margin)
+    differ. Returns whether any minimum is open.
+    """
+    N, M = lower.shape
+    col_low = np.full(M, np.inf)
+    col_up[:] = np.inf
+    any_open = False
+    for i in range(N):
+        row_low, up = np.inf, np.inf
+        for j in range(M):
+            low_ij, up_ij = lower[i, j], upper[i, j]
+            row_low, up = _min_nan(row_low, low_ij), _min_nan(up, up_ij)
+            col_low[j], col_up[j] = _min_nan(col_low[j], low_ij), _min_nan(col_up[j], up_ij)
+        row_up[i] = up
+        open_rows[i] = (_threshold_bin(row_low * (1 - margin), divide, factor, thresholds)
+                        != _threshold_bin(up * (1 + margin), divide, factor, thresholds))
+        any_open |= open_rows[i]
+    for j in range(M):
+        open_cols[j] = (_threshold_bin(col_low[j] * (1 - margin), divide, factor, thresholds)
+                        != _threshold_bin(col_up[j] * (1 + margin), divide, factor, thresholds))
+        any_open |= open_cols[j]
+    return any_open
+
+
+@numba.njit(**_JIT)
+def stage_pairs(lower, level, depth, argmin, open_rows, open_cols, row_up, col_up, divide, factor, largest, margin):
+    """The pairs (rows, cols), in row-major order, that go to bound depth ``depth`` this stage.
+
+    A pair qualifies when it is not yet at that depth (level < depth), its lower bound is not
+    proven above the largest threshold (normalised lower < largest), and it may decide an open
+    minimum: with ``argmin``, it holds the smallest lower bound (numpy's argmin: the first, or the
+    first NaN) of an open row or column; otherwise its lower bound is below the upper bound of an
+    open row or column minimum, times (1 + margin).
+    """
+    N, M = lower.shape
+    best_col = np.full(N, -1, dtype=np.int64)
+    best_row = np.full(M, -1, dtype=np.int64)
+    if argmin:
+        col_min = np.full(M, np.inf)
+        for j in range(M):
+            best_row[j] = 0
+        for i in range(N):
+            row_min, best = np.inf, 0
+            row_nan = False
+            for j in range(M):
+                value = lower[i, j]
+                if not row_nan and (value != value or value < row_min):
+                    row_min, best, row_nan = value, j, value != value
+                col_value = col_min[j]
+                if col_value == col_value and (value != value or value < col_value):
+                    col_min[j], best_row[j] = value, i
+            if open_rows[i]:
+                best_col[i] = best
+        for j in range(M):
+            if not open_cols[j]:
+                best_row[j] = -1
+    rows = np.empty(N * M, dtype=np.int64)
+    cols = np.empty(N * M, dtype=np.int64)
+    count = 0
+    for i in range(N):
+        row_limit = row_up[i] * (1 + margin)
+        for j in range(M):
+            if level[i, j] >= depth:
+                continue
+            value = lower[i, j]
+            if not _normalised(value, divide, factor) < largest:
+                continue
+            if argmin:
+                chosen = best_col[i] == j or best_row[j] == i
+            else:
+                chosen = (open_rows[i] and value < row_limit) or (open_cols[j] and value < col_up[j] * (1 + margin))
+            if chosen:
+                rows[count], cols[count] = i, j
+                count += 1
+    return rows[:count], cols[:count]
+
+
+@numba.njit(**_JIT)
+def apply_bounds(lower, upper, level, rows, cols, low, up, depth, exact):
+    """Tighten the bounds of pairs (rows[k], cols[k]) with (low[k], up[k]) and set their level to depth.
+
+    lower = maximum(lower, low), upper = minimum(upper, up) as numpy computes them (NaN propagates);
+    ``exact``: both become the exact distance low[k].
+    """
+    for k in range(len(rows)):
+        i, j = rows[k], cols[k]
+        level[i, j] = depth
+        if exact:
+            lower[i, j] = upper[i, j] = low[k]
+            continue
+        a, b = lower[i, j], low[k]
+        lower[i, j] = a if (a != a or a >= b) else b
+        a, b = upper[i, j], up[k]
+        upper[i, j] = a if (a != a or a <= b) else b

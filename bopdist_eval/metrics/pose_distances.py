@@ -160,6 +160,32 @@ class _Arena(threading.local):
 _ARENA = _Arena()
 
 
+# Homogeneous float32 vertices by the id of the vertex array they were made from (while it lives).
+_HOMOGENEOUS: dict[int, tuple[weakref.ref, np.ndarray, float]] = {}
+_HOMOGENEOUS_LOCK = threading.Lock()
+
+
+def _homogeneous(vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """(vertices_T (4, V) float32 with a last row of ones, max |coordinate|) of (V, 3) vertices.
+
+    K (R x + t) is then one float32 product [K R | K t] (x; 1). Made once per vertex array (a
+    model's hull, clusters or sketch, used for every instance of the object).
+    """
+    key = id(vertices)
+    entry = _HOMOGENEOUS.get(key)
+    if entry is not None and entry[0]() is vertices:
+        return entry[1], entry[2]
+    array = np.asarray(vertices, dtype=np.float64)
+    vertices_T = np.ones((4, len(array)), dtype=np.float32)
+    vertices_T[:3] = array.T
+    scale = float(np.abs(array).max()) if len(array) else 0.0
+    if isinstance(vertices, np.ndarray):
+        with _HOMOGENEOUS_LOCK:
+            _HOMOGENEOUS[key] = (weakref.ref(vertices, lambda _, key=key: _HOMOGENEOUS.pop(key, None)),
+                                 vertices_T, scale)
+    return vertices_T, scale
+
+
 class VertexProjections:
     """Vertex sets projected under each pose of a set, computed on first use (MPD bounds).
 
@@ -178,12 +204,8 @@ class VertexProjections:
         self.starts = np.ascontiguousarray(starts, dtype=np.int64)
         # The compiled kernels take C-contiguous float64 (one machine-code version for all callers).
         self._R, self._t = (np.ascontiguousarray(x, dtype=np.float64) for x in (poses.R, poses.t))
-        vertices = np.asarray(vertices, dtype=np.float64)
-        # Homogeneous vertices (4, V): K (R x + t) is one float32 product [K R | K t] (x; 1).
-        self.vertices_T = np.ones((4, len(vertices)), dtype=np.float32)
-        self.vertices_T[:3] = vertices.T
-        self.size = len(vertices)
-        self.vertex_scale = float(np.abs(vertices).max()) if len(vertices) else 0.0
+        self.vertices_T, self.vertex_scale = _homogeneous(vertices)
+        self.size = self.vertices_T.shape[1]
         count = len(poses)
         # Storage for every pose (rows in order of first use: pose k's are slot[k], -1 not yet), so
         # that each block is written in place into contiguous rows. From the thread's arena when a
@@ -201,16 +223,11 @@ class VertexProjections:
         self.used = 0
 
     def ensure(self, indices: np.ndarray) -> None:
-        todo = indices[self.slot[indices] < 0]
-        if len(todo) == 0:
-            return
-        todo = np.unique(todo).astype(np.int64, copy=False)
-        first = self.used
-        self.slot[todo] = np.arange(first, first + len(todo))
-        self.used += len(todo)
-        _kernels().project_poses(self._R, self._t, self.K, todo, first, self.vertices_T, self.starts,
-                                 self.vertex_scale, _FLOAT32_LIMIT, self.pixels, self.depths, self.box_low,
-                                 self.box_high, self.pixel_error, self.depth_error)
+        """Project the poses ``indices`` (int64, repeats allowed) that are not projected yet."""
+        self.used += _kernels().project_poses(self._R, self._t, self.K, indices, self.slot, self.used,
+                                              self.vertices_T, self.starts, self.vertex_scale, _FLOAT32_LIMIT,
+                                              self.pixels, self.depths, self.box_low, self.box_high,
+                                              self.pixel_error, self.depth_error)
 
 
 def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjections, rows, cols):
@@ -240,6 +257,18 @@ def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjecti
                                  proj_b.depths, proj_b.box_low, proj_b.box_high, proj_b.pixel_error,
                                  proj_b.depth_error, proj_b.slot[cols], cols, starts, usable, lower, upper)
     return lower, upper
+
+
+def sketch_distance_bounds(inner_a: VertexProjections, inner_b: VertexProjections, outer_a: VertexProjections,
+                           outer_b: VertexProjections, rows, cols):
+    """Bounds of MPD over all model points from the hull sketch (ModelGeometry.hull_sketch): (lower (K,), upper (K,)).
+
+    The lower bound is the MPD over the inner vertices (model points); the upper bound is
+    :func:`projective_distance_bounds`' for the outer polytope's vertices, one cluster that holds
+    every model point (its lower bound is not one: those vertices are not model points).
+    """
+    return (projective_distance_bounds(inner_a, inner_b, rows, cols)[0],
+            projective_distance_bounds(outer_a, outer_b, rows, cols)[1])
 
 
 def _float32_safe(coords: np.ndarray) -> np.ndarray:
@@ -529,6 +558,17 @@ def threshold_bins(normalised: np.ndarray, thresholds: np.ndarray) -> np.ndarray
     return np.searchsorted(thresholds, normalised, side="right")
 
 
+class Normalise(NamedTuple):
+    """A raw distance normalised in the reference's order of operations: raw / factor (``divide``,
+    MSD: the diameter) or factor * raw (MPD: 640 / image width)."""
+
+    factor: float
+    divide: bool = False
+
+    def __call__(self, raw):
+        return raw / self.factor if self.divide else self.factor * raw
+
+
 class Bins(NamedTuple):
     """What :class:`NearestBins` finds: per row pose and per column pose the bin of its
     nearest-neighbour distance (T: not below any threshold), and the pose pairs it looked at."""
@@ -544,17 +584,18 @@ class NearestBins:
     Distribution precision/recall needs, for each pose of one set, only the bin of its
     distance to the nearest pose of the other set. Each pose pair goes only as deep as the
     minima it may decide need: probe lower bounds (all pairs); for MPD, bounds from the hull
-    vertices, then from the hulls of compact clusters (:func:`projective_distance_bounds`);
+    sketch (:func:`sketch_distance_bounds`: ~200 vertices instead of the hull's hundreds or
+    thousands), then from the hulls of compact clusters (:func:`projective_distance_bounds`);
     for MSD, a float32 evaluation on the hull with its rounding bounds
     (:func:`surface_distance_bounds`); finally the exact float64 distance (MSD: on the hull,
     MPD: on all points) where the bounds of a needed minimum still straddle a threshold. The
     bins equal those of the exact minima (tests compare with unpruned evaluation).
     """
 
-    def __init__(self, distance: PoseDistance, thresholds, normalise):
+    def __init__(self, distance: PoseDistance, thresholds, normalise: Normalise):
         self.distance = distance
-        self.thresholds = np.sort(np.asarray(thresholds, dtype=np.float64))
-        self.normalise = normalise  # raw distance -> normalised (the reference's order of operations)
+        self.thresholds = np.ascontiguousarray(np.sort(np.asarray(thresholds, dtype=np.float64)))
+        self.normalise = Normalise(float(normalise.factor), bool(normalise.divide))
 
     def _bins(self, raw: np.ndarray) -> np.ndarray:
         return threshold_bins(self.normalise(raw), self.thresholds)
@@ -567,65 +608,55 @@ class NearestBins:
         distance = self.distance
         lower = distance.lower_bound(a, b)
         upper = np.full_like(lower, np.inf)
-        level = np.zeros(lower.shape, dtype=np.int8)  # 0 probe, 1 hull (MSD: float32), 2 clusters, 4 exact
+        level = np.zeros(lower.shape, dtype=np.int8)  # 0 probe, 1 hull (MPD: sketch, MSD: float32), 2 clusters, 4 exact
         counted = {"hull": 0, "exact": 0}
         if distance.metric == "mpd":
             geometry, K = distance.geometry, distance.K
             single = np.zeros(1, dtype=np.int64)
-            projections = {1: (VertexProjections(a, geometry.hull, single, K, arena="hull a"),
-                               VertexProjections(b, geometry.hull, single, K, arena="hull b"))}
+            inner, outer = geometry.hull_sketch
+            sketch = (VertexProjections(a, inner, single, K, arena="inner a"),
+                      VertexProjections(b, inner, single, K, arena="inner b"),
+                      VertexProjections(a, outer, single, K, arena="outer a"),
+                      VertexProjections(b, outer, single, K, arena="outer b"))
             vertices, starts = geometry.clusters
-            projections[2] = (VertexProjections(a, vertices, starts, K, arena="clusters a"),
-                              VertexProjections(b, vertices, starts, K, arena="clusters b"))
+            clusters = (VertexProjections(a, vertices, starts, K, arena="clusters a"),
+                        VertexProjections(b, vertices, starts, K, arena="clusters b"))
             stages = (("argmin", 1), ("candidates", 1), ("candidates", 2), ("candidates", 4))
         else:
             hull = np.asarray(distance.geometry.hull, dtype=np.float64)
             hull_T32, scale = np.ascontiguousarray(hull.T.astype(np.float32)), float(np.abs(hull).max())
             stages = (("argmin", 1), ("candidates", 1), ("candidates", 4))
 
-        def evaluate(mask: np.ndarray, depth: int) -> None:
-            rows, cols = nonzero_2d(mask & (level < depth))
+        kernels = _kernels()
+        row_up, col_up = np.empty(len(a)), np.empty(len(b))
+        open_rows, open_cols = np.empty(len(a), dtype=np.bool_), np.empty(len(b), dtype=np.bool_)
+        largest = self.thresholds[-1] * (1 + _MARGIN)
+        divide, factor = self.normalise.divide, self.normalise.factor
+        for stage, depth in stages:
+            # A minimum is settled when its bounds share a bin (with a margin for rounding).
+            if not kernels.open_minima(lower, upper, divide, factor, self.thresholds, _MARGIN, row_up, col_up,
+                                       open_rows, open_cols):
+                break
+            # The pairs that may decide an open minimum (pairs proven above the largest threshold never
+            # do): "argmin", those with its smallest lower bound; "candidates", every pair whose lower
+            # bound is below its upper bound.
+            rows, cols = kernels.stage_pairs(lower, level, depth, stage == "argmin", open_rows, open_cols, row_up,
+                                             col_up, divide, factor, largest, _MARGIN)
             if len(rows) == 0:
-                return
+                continue
             if depth == 4:
-                values = distance.exact(a, b, rows, cols)
+                low = up = distance.exact(a, b, rows, cols)
                 counted["exact"] += len(rows)
-                lower[rows, cols] = upper[rows, cols] = values
             elif distance.metric == "msd":
                 low, up = surface_distance_bounds(a.R[rows], a.t[rows], b.R[cols], b.t[cols], hull_T32, scale)
                 counted["hull"] += len(rows)
-                lower[rows, cols] = np.maximum(lower[rows, cols], low)
-                upper[rows, cols] = np.minimum(upper[rows, cols], up)
-            else:
-                low, up = projective_distance_bounds(*projections[depth], rows, cols)
+            elif depth == 1:
+                low, up = sketch_distance_bounds(*sketch, rows, cols)
                 counted["hull"] += len(rows)
-                lower[rows, cols] = np.maximum(lower[rows, cols], low)
-                upper[rows, cols] = np.minimum(upper[rows, cols], up)
-            level[rows, cols] = depth
-
-        largest = self.thresholds[-1] * (1 + _MARGIN)
-        for stage, depth in stages + (("final", 0),):
-            row_low, row_up = lower.min(axis=1), upper.min(axis=1)
-            col_low, col_up = lower.min(axis=0), upper.min(axis=0)
-            # A minimum is settled when its bounds share a bin (with a margin for rounding).
-            open_rows = self._bins(row_low * (1 - _MARGIN)) != self._bins(row_up * (1 + _MARGIN))
-            open_cols = self._bins(col_low * (1 - _MARGIN)) != self._bins(col_up * (1 + _MARGIN))
-            if stage == "final" or not (open_rows.any() or open_cols.any()):
-                break
-            # Pairs proven above the largest threshold never decide a bin.
-            mask = self.normalise(lower) < largest
-            if stage == "argmin":
-                best = np.zeros(lower.shape, dtype=bool)
-                rows = np.flatnonzero(open_rows)
-                best[rows, np.argmin(lower[rows], axis=1)] = True
-                cols = np.flatnonzero(open_cols)
-                best[np.argmin(lower[:, cols], axis=0), cols] = True
-                mask &= best
             else:
-                # Pairs that may still hold an open minimum: lower bound below its upper bound.
-                mask &= (open_rows[:, None] & (lower < row_up[:, None] * (1 + _MARGIN))) | (
-                    open_cols[None, :] & (lower < col_up[None, :] * (1 + _MARGIN)))
-            evaluate(mask, depth)
+                low, up = projective_distance_bounds(*clusters, rows, cols)
+                counted["hull"] += len(rows)
+            kernels.apply_bounds(lower, upper, level, rows, cols, low, up, depth, depth == 4)
         return Bins(self._bins(lower.min(axis=1)), self._bins(lower.min(axis=0)),
                     PairCounts(bounded=lower.size, **counted))
 
@@ -642,7 +673,7 @@ def compile_kernels() -> None:
     a, b = PoseSet(R[:3], t[:3]), PoseSet(R[3:], t[3:])
     for metric in ("msd", "mpd"):
         distance = PoseDistance(metric, geometry, K if metric == "mpd" else None)
-        NearestBins(distance, [0.01, 0.1, 10.0], lambda raw: raw)(a, b)
+        NearestBins(distance, [0.01, 0.1, 10.0], Normalise(1.0, metric == "msd"))(a, b)
         cameras = np.repeat(K[None], 3, axis=0)
         pair_minima(metric, geometry, a, b, np.arange(3), np.arange(3), np.zeros(3, dtype=np.int64), 1, 100.0,
                     cameras, cameras)

@@ -3,9 +3,11 @@ import pytest
 
 from bopdist_eval.geometry.model_geometry import ModelGeometry
 from bopdist_eval.geometry.rotations import random_rotations, rotation_vector_to_matrix
-from bopdist_eval.metrics.pose_distances import (NearestBins, PairCounts, PoseDistance, PoseSet, VertexProjections,
-                                                 max_projective_distance, max_surface_distance, pair_minima,
-                                                 projective_distance_bounds, surface_distance_bounds, threshold_bins)
+from bopdist_eval.metrics import kernels
+from bopdist_eval.metrics.pose_distances import (NearestBins, Normalise, PairCounts, PoseDistance, PoseSet,
+                                                 VertexProjections, max_projective_distance, max_surface_distance,
+                                                 pair_minima, projective_distance_bounds, sketch_distance_bounds,
+                                                 surface_distance_bounds, threshold_bins)
 
 K = np.array([[1075.0, 0.0, 360.0], [0.0, 1073.0, 270.0], [0.0, 0.0, 1.0]])
 
@@ -266,14 +268,25 @@ def _copies_about_z(pose: PoseSet, count: int) -> PoseSet:
 def _bop_thresholds(metric: str, geometry: ModelGeometry):
     """The BOP'19 thresholds of ``metric`` and the normalisation of raw distances (720 px wide images)."""
     if metric == "msd":
-        return np.arange(0.05, 0.51, 0.05), (lambda raw: raw / geometry.diameter)
-    return np.arange(5, 51, 5) * (640 / 720), (lambda raw: raw)
+        return np.arange(0.05, 0.51, 0.05), Normalise(geometry.diameter, divide=True)
+    return np.arange(5, 51, 5) * (640 / 720), Normalise(1.0)
 
 
+def _model_points(rng, shape: str, count: int) -> np.ndarray:
+    """A cloud (a hull of ~100 vertices: the MPD bounds use the hull itself) or the surface of an
+    ellipsoid (every point a hull vertex: the MPD bounds use the hull sketch)."""
+    points = rng.normal(size=(count, 3))
+    if shape == "surface":
+        points *= 2 / np.linalg.norm(points, axis=1, keepdims=True)  # about the extent of the cloud
+    return points * [40.0, 25.0, 15.0]
+
+
+@pytest.mark.parametrize("shape", ["cloud", "surface"])
 @pytest.mark.parametrize("metric", ["msd", "mpd"])
-def test_nearest_bins_equal_the_bins_of_the_exact_minima(metric):
+def test_nearest_bins_equal_the_bins_of_the_exact_minima(metric, shape):
     rng = np.random.default_rng(10)
-    geometry = ModelGeometry.from_points(rng.normal(size=(2000, 3)) * [40.0, 25.0, 15.0], diameter=160.0)
+    geometry = ModelGeometry.from_points(_model_points(rng, shape, 2000), diameter=160.0)
+    assert (len(geometry.hull_sketch[1]) < len(geometry.hull)) == (shape == "surface")
     # GT set: copies about z (like a continuous symmetry); predictions: noisy copies + outliers.
     gt_set = _copies_about_z(random_poses(rng, 1, spread=2.0), 60)
     pick = rng.integers(60, size=40)
@@ -336,10 +349,11 @@ def test_absurd_translations_keep_pruning_exact(cloud, metric):
             np.testing.assert_array_equal(col_got[below], col_true[below])
 
 
+@pytest.mark.parametrize("shape", ["cloud", "surface"])
 @pytest.mark.parametrize("metric", ["msd", "mpd"])
-def test_absurd_predictions_do_not_change_the_nearest_bins_of_the_others(metric):
+def test_absurd_predictions_do_not_change_the_nearest_bins_of_the_others(metric, shape):
     rng = np.random.default_rng(12)
-    geometry = ModelGeometry.from_points(rng.normal(size=(1500, 3)) * [40.0, 25.0, 15.0], diameter=160.0)
+    geometry = ModelGeometry.from_points(_model_points(rng, shape, 1500), diameter=160.0)
     gt_set = _copies_about_z(random_poses(rng, 1, spread=2.0), 24)
     pick = rng.integers(24, size=30)
     sane = PoseSet(rotation_vector_to_matrix(rng.normal(size=(30, 3)) * 0.05) @ gt_set.R[pick],
@@ -389,3 +403,124 @@ def test_two_live_projections_of_one_arena_name_do_not_share_rows():
     third = VertexProjections(a, geometry.hull, zero, K, arena="test")  # the buffer is free again
     third.ensure(np.arange(4))
     assert np.array_equal(third.pixels, before)
+
+
+# ---------------------------------------------------------------------------------------------
+# NearestBins' stage loop (compiled) against the numpy expressions it replaces, with inf and NaN.
+
+def _numpy_open(lower, upper, normalise, thresholds, margin):
+    bins = lambda raw: threshold_bins(normalise(raw), thresholds)  # noqa: E731
+    row_up, col_up = upper.min(axis=1), upper.min(axis=0)
+    open_rows = bins(lower.min(axis=1) * (1 - margin)) != bins(row_up * (1 + margin))
+    open_cols = bins(lower.min(axis=0) * (1 - margin)) != bins(col_up * (1 + margin))
+    return row_up, col_up, open_rows, open_cols
+
+
+def _numpy_stage(lower, level, depth, argmin, open_rows, open_cols, row_up, col_up, normalise, largest, margin):
+    mask = normalise(lower) < largest
+    if argmin:
+        best = np.zeros(lower.shape, dtype=bool)
+        rows = np.flatnonzero(open_rows)
+        best[rows, np.argmin(lower[rows], axis=1)] = True
+        cols = np.flatnonzero(open_cols)
+        best[np.argmin(lower[:, cols], axis=0), cols] = True
+        mask &= best
+    else:
+        mask &= (open_rows[:, None] & (lower < row_up[:, None] * (1 + margin))) | (
+            open_cols[None, :] & (lower < col_up[None, :] * (1 + margin)))
+    return np.nonzero(mask & (level < depth))
+
+
+@pytest.mark.parametrize("divide", [False, True])
+def test_stage_kernels_follow_the_numpy_expressions(divide):
+    rng = np.random.default_rng(21)
+    thresholds = np.arange(5, 51, 5) * (0.1 if divide else 1.0)
+    normalise = Normalise(7.0 if divide else 0.9, divide)
+    margin, largest = 1e-9, thresholds[-1] * (1 + 1e-9)
+    with np.errstate(invalid="ignore"):
+        for trial in range(60):
+            n, m = rng.integers(1, 12, size=2)
+            lower = rng.uniform(0, 80, size=(n, m)) * (0.1 * 7 if divide else 1.0)
+            lower[rng.random((n, m)) < 0.1] = np.inf
+            if trial % 3 == 0:
+                lower[rng.random((n, m)) < 0.1] = np.nan
+            if trial % 5 == 0:
+                lower[:, 0] = lower[0, 0]  # ties: numpy's argmin takes the first
+            upper = lower + rng.choice([0.0, 0.5, 3.0, np.inf], size=(n, m))
+            level = rng.integers(0, 3, size=(n, m)).astype(np.int8)
+            row_up, col_up = np.empty(n), np.empty(m)
+            open_rows, open_cols = np.empty(n, dtype=bool), np.empty(m, dtype=bool)
+            any_open = kernels.open_minima(lower, upper, divide, normalise.factor, thresholds, margin, row_up, col_up,
+                                           open_rows, open_cols)
+            expected = _numpy_open(lower, upper, normalise, thresholds, margin)
+            for got, want in zip((row_up, col_up, open_rows, open_cols), expected):
+                np.testing.assert_array_equal(got, want)
+            assert any_open == (expected[2].any() or expected[3].any())
+            for argmin in (True, False):
+                depth = int(rng.integers(1, 4))
+                rows, cols = kernels.stage_pairs(lower, level, depth, argmin, open_rows, open_cols, row_up, col_up,
+                                                 divide, normalise.factor, largest, margin)
+                want_rows, want_cols = _numpy_stage(lower, level, depth, argmin, open_rows, open_cols, row_up, col_up,
+                                                    normalise, largest, margin)
+                np.testing.assert_array_equal(rows, want_rows)
+                np.testing.assert_array_equal(cols, want_cols)
+                low = rng.uniform(0, 80, size=len(rows))
+                up = low + rng.choice([0.0, 1.0, np.nan], size=len(rows))
+                for exact in (False, True):
+                    got = [lower.copy(), upper.copy(), level.copy()]
+                    kernels.apply_bounds(*got, rows, cols, low, up, depth, exact)
+                    want = [lower.copy(), upper.copy(), level.copy()]
+                    if exact:
+                        want[0][rows, cols] = want[1][rows, cols] = low
+                    else:
+                        want[0][rows, cols] = np.maximum(want[0][rows, cols], low)
+                        want[1][rows, cols] = np.minimum(want[1][rows, cols], up)
+                    want[2][rows, cols] = depth
+                    for g, w in zip(got, want):
+                        np.testing.assert_array_equal(g, w)
+
+
+def test_hull_sketch_bounds_every_point():
+    rng = np.random.default_rng(22)
+    geometry = ModelGeometry.from_points(_model_points(rng, "surface", 3000), diameter=90.0)
+    inner, outer = geometry.hull_sketch
+    assert len(inner) == 64 and len(outer) <= 2 * 64 - 4 and len(geometry.hull) > 1000
+    # inner: hull vertices (model points); outer: a polytope whose hull holds every point.
+    assert len(np.unique(np.concatenate([geometry.hull, inner]), axis=0)) == len(geometry.hull)
+    from scipy.spatial import ConvexHull
+
+    def contains(vertices, points):
+        facets = ConvexHull(vertices).equations
+        return (points @ facets[:, :3].T + facets[:, 3]).max() <= 0
+
+    assert contains(outer, geometry.points)
+    # A small hull is its own sketch; a flat one's outer polytope is a thin slab around it, or the hull.
+    small = ModelGeometry.from_points(_model_points(rng, "cloud", 300), diameter=90.0)
+    assert all(part is small.hull for part in small.hull_sketch)
+    flat_points = np.concatenate([_model_points(rng, "surface", 500)[:, :2], np.zeros((500, 1))], axis=1)
+    flat = ModelGeometry.from_points(flat_points, diameter=90.0)
+    inner, outer = flat.hull_sketch
+    assert len(inner) == 64 and (outer is flat.hull or contains(outer, flat.points))
+
+
+def test_sketch_bounds_sandwich_the_mpd_over_all_points():
+    rng = np.random.default_rng(23)
+    geometry = ModelGeometry.from_points(_model_points(rng, "surface", 3000), diameter=160.0)
+    inner, outer = geometry.hull_sketch
+    single = np.zeros(1, dtype=np.int64)
+    # Pairs from near-identical to far apart (rotation noise 0.3 deg .. 40 deg, translation 0.1 .. 30 mm).
+    a = random_poses(rng, 120, spread=1.0)
+    scales = np.geomspace(0.005, 0.7, 120)[:, None]
+    b = PoseSet(rotation_vector_to_matrix(rng.normal(size=(120, 3)) * scales) @ a.R,
+                a.t + rng.normal(size=(120, 3)) * scales * 40)
+    rows = cols = np.arange(120)
+    lower, upper = sketch_distance_bounds(*(VertexProjections(poses, vertices, single, K)
+                                            for vertices in (inner, outer) for poses in (a, b)), rows, cols)
+    exact = max_projective_distance(a.R, a.t, b.R, b.t, geometry.points, K)
+    assert np.all(lower <= exact) and np.all(exact <= upper)
+    # ... and near: medians 1.11 and 0.99 here (the whole hull's bounds: 1.10 and 1.00).
+    assert np.median(upper / exact) < 1.25 and np.median(lower / exact) > 0.9
+    # The inner vertices alone do not bound from above: the outer polytope is needed.
+    inner_a, inner_b = VertexProjections(a, inner, single, K), VertexProjections(b, inner, single, K)
+    inner_only = projective_distance_bounds(inner_a, inner_b, rows, cols)[1]
+    assert np.any(inner_only < exact)
