@@ -116,7 +116,8 @@ class ModelGeometry:
         extent), kept only when the hull of those vertices is checked to contain every hull vertex.
         MPD's first bounds (:class:`~bopdist_eval.metrics.pose_distances.NearestBins`) use them
         instead of the hull's hundreds or thousands of vertices. Both are the hull itself when
-        it is small, flat, or the outer polytope fails its check.
+        it has at most SKETCH_INNER + 2 SKETCH_PLANES vertices; outer is the hull when qhull
+        cannot build the polytope or it fails its check (a flat model gets a thin slab around it).
         """
         hull = self.hull
         if len(hull) <= SKETCH_INNER + 2 * SKETCH_PLANES:

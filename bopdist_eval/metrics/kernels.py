@@ -232,6 +232,33 @@ def surface_bounds(R_a, t_a, R_b, t_b, vertices_T32, scale, limit, lower, upper)
 
 
 @numba.njit(**_JIT)
+def centred_float32(coords, centre, transposed):
+    """Probe coordinates less their centre, in float32, and each pose's largest squared norm.
+
+    coords (N, Q, D) float64 within the float32 safe range, centre (Q, D) float64. Returns
+    (centred (N, Q, D), or (Q, D, N) when ``transposed``, float32; norms (N,) float64: max_q
+    sum_d (coords - centre)^2, from the float64 differences).
+    """
+    n, probes, dims = coords.shape
+    out = np.empty((probes, dims, n) if transposed else (n, probes, dims), dtype=np.float32)
+    norms = np.empty(n)
+    for i in range(n):
+        largest = 0.0
+        for q in range(probes):
+            total = 0.0
+            for d in range(dims):
+                value = coords[i, q, d] - centre[q, d]
+                total += value * value
+                if transposed:
+                    out[q, d, i] = value
+                else:
+                    out[i, q, d] = value
+            largest = max(largest, total)
+        norms[i] = largest
+    return out, norms
+
+
+@numba.njit(**_JIT)
 def probe_bounds(coords_a, coords_b_T, norm_a, norm_b, out):
     """Lower bounds of a distance from probe coordinates: out[i, j] = sqrt(max(s - allowance, 0)).
 

@@ -169,7 +169,7 @@ def _homogeneous(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     """(vertices_T (4, V) float32 with a last row of ones, max |coordinate|) of (V, 3) vertices.
 
     K (R x + t) is then one float32 product [K R | K t] (x; 1). Made once per vertex array (a
-    model's hull, clusters or sketch, used for every instance of the object).
+    model's hull, clusters or sketch, used for every instance of the object, never changed in place).
     """
     key = id(vertices)
     entry = _HOMOGENEOUS.get(key)
@@ -389,15 +389,14 @@ class PoseDistance:
         (max_q |a_q|^2 + max_q |b_q|^2), is subtracted, so the bound never exceeds the true
         distance. (Per pair: a far pose weakens only its own bounds.)
         """
-        centre = coords_a.mean(axis=0, keepdims=True)
+        centre = coords_a.mean(axis=0)
         if np.abs(coords_a).max(initial=0.0) > _ROBUST_CENTRE_ABOVE:  # a far pose would drag the mean along
-            centre = np.median(coords_a, axis=0, keepdims=True)
-        coords_a, coords_b = coords_a - centre, coords_b - centre
-        norms_a = np.square(coords_a).sum(axis=2).max(axis=1, initial=0.0)  # (N,)
-        norms_b = np.square(coords_b).sum(axis=2).max(axis=1, initial=0.0)  # (M,)
+            centre = np.median(coords_a, axis=0)
+        kernels, centre = _kernels(), np.ascontiguousarray(centre)
+        centred_a, norms_a = kernels.centred_float32(np.ascontiguousarray(coords_a), centre, False)
+        centred_b, norms_b = kernels.centred_float32(np.ascontiguousarray(coords_b), centre, True)
         out = np.empty((len(coords_a), len(coords_b)))
-        _kernels().probe_bounds(np.ascontiguousarray(coords_a, np.float32),
-                                np.ascontiguousarray(coords_b.transpose(1, 2, 0), np.float32), norms_a, norms_b, out)
+        kernels.probe_bounds(centred_a, centred_b, norms_a, norms_b, out)
         return out
 
     def exact(self, a: PoseSet, b: PoseSet, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
