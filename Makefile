@@ -61,6 +61,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PIP) install -q -e '.[test,cluster]'
 	# The pose-distance kernels (numba), compiled once into numba's cache: no scoring run waits for them.
 	$(PY) -c "from bopdist_eval.metrics.pose_distances import compile_kernels; compile_kernels()"
+	$(PY) -c "from methods.corr2distrib.inference import compile_kernels; compile_kernels()"
 	touch $@
 
 # One pytest worker per core (pytest-xdist): the suite is about 10 CPU minutes, most of it end-to-end runs.

@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import cv2
+import numba
 import numpy as np
 import torch
 
@@ -595,45 +596,65 @@ def visible_projections(model_points: np.ndarray, R: np.ndarray, t: np.ndarray, 
     offset = (t @ K.T).astype(np.float32)
     homogeneous = (projection @ np.asarray(model_points, dtype=np.float32).T).reshape(poses, 3, count)
     homogeneous += offset[:, :, None]
-    depth = homogeneous[:, 2]                                      # (P, N)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inverse_depth = np.float32(1) / depth
-        u = homogeneous[:, 0] * inverse_depth
-        v = homogeneous[:, 1] * inverse_depth
-        # The nearest pixel centre round(u) is inside iff -0.5 <= u < width - 0.5 (NaN fails).
-        inside = (depth > 0) & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
-    # The inside entries as flat indices into (P, N): one 1-D gather each, poses and points only
-    # for the visible ones at the end.
-    flat = np.flatnonzero(inside)
-    if len(flat) == 0:
-        return flat, flat, np.zeros(0, np.int64)
-    # u + 0.5 >= 0 inside, so truncation is the floor; int32 halves the index traffic.
-    column = (u.reshape(-1)[flat] + np.float32(0.5)).astype(np.int32)
-    row = (v.reshape(-1)[flat] + np.float32(0.5)).astype(np.int32)
-    depth = depth.reshape(-1)[flat]
-    pose = (flat // count).astype(np.int32)
-    # Z-buffer over (pose, pixel) slots, restricted to the box the projections cover, each pose's box
-    # with r rows of +inf above and below so that one 2-D erosion over all poses stacked cannot mix them.
-    r = int(splat_radius)
-    top, left = int(row.min()), int(column.min())
-    box_height, box_width = int(row.max()) - top + 1 + 2 * r, int(column.max()) - left + 1
-    index_type = np.int32 if poses * box_height * box_width < 2 ** 31 else np.int64
-    slot = pose.astype(index_type) * (box_height * box_width)
-    slot += (row - (top - r)) * box_width
-    slot += column - left
-    nearest = np.full(poses * box_height * box_width, np.inf, dtype=np.float32)
-    np.minimum.at(nearest, slot, depth)
-    if r > 0:  # the minimum over each pixel's (2r + 1)^2 window (outside the box: +inf)
-        nearest = cv2.erode(nearest.reshape(poses * box_height, box_width), np.ones((2 * r + 1, 2 * r + 1), np.uint8),
-                            borderType=cv2.BORDER_CONSTANT, borderValue=np.inf).reshape(-1)
-    if np.ndim(depth_tolerance) == 0:
-        visible = depth <= nearest[slot] + np.float32(depth_tolerance)
-    else:
-        visible = depth <= nearest[slot] + np.asarray(depth_tolerance, dtype=np.float32)[pose]
-    flat = flat[visible]
-    pose = flat // count
-    pixel = row[visible].astype(np.int64) * width + column[visible]
-    return pose, flat - pose * count, pixel
+    tolerance = np.broadcast_to(np.asarray(depth_tolerance, dtype=np.float32), (poses,))
+    return _zbuffer_visible(homogeneous, int(height), int(width), np.ascontiguousarray(tolerance),
+                            int(splat_radius))
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _zbuffer_visible(homogeneous, height, width, tolerance, radius):
+    """The z-buffer of :func:`visible_projections`, one pose at a time, in its float32 arithmetic.
+
+    homogeneous (P, 3, N) float32 K (R X + t); tolerance (P,) float32. Per pose: each point's pixel
+    and depth when it is inside (depth > 0, -0.5 <= u < width - 0.5, likewise v), the nearest
+    depth per pixel, then the points whose depth is <= the nearest over their pixel's (2r + 1)^2
+    window (outside the crop: +inf) plus the tolerance. Returns (pose, point, pixel) int64.
+    """
+    poses, _, count = homogeneous.shape
+    nearest = np.empty(height * width, dtype=np.float32)
+    where = np.empty(count, dtype=np.int64)
+    depth_of = np.empty(count, dtype=np.float32)
+    pose_out = np.empty(poses * count, dtype=np.int64)
+    point_out = np.empty(poses * count, dtype=np.int64)
+    pixel_out = np.empty(poses * count, dtype=np.int64)
+    total = 0
+    inf, half = np.float32(np.inf), np.float32(0.5)
+    for p in range(poses):
+        nearest[:] = inf
+        for n in range(count):
+            depth = homogeneous[p, 2, n]
+            inverse = np.float32(1) / depth
+            u = homogeneous[p, 0, n] * inverse
+            v = homogeneous[p, 1, n] * inverse
+            # The nearest pixel centre round(u) is inside iff -0.5 <= u < width - 0.5 (NaN fails);
+            # u + 0.5 >= 0 there, so truncation is the floor.
+            if depth > 0 and u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5:
+                pixel = np.int64(np.int32(v + half)) * width + np.int32(u + half)
+                where[n], depth_of[n] = pixel, depth
+                if depth < nearest[pixel]:
+                    nearest[pixel] = depth
+            else:
+                where[n] = -1
+        slack = tolerance[p]
+        for n in range(count):
+            pixel = where[n]
+            if pixel < 0:
+                continue
+            front = nearest[pixel]
+            if radius > 0:
+                row, column = pixel // width, pixel % width
+                for r in range(max(0, row - radius), min(height, row + radius + 1)):
+                    for c in range(max(0, column - radius), min(width, column + radius + 1)):
+                        front = min(front, nearest[r * width + c])
+            if depth_of[n] <= front + slack:
+                pose_out[total], point_out[total], pixel_out[total] = p, n, pixel
+                total += 1
+    return pose_out[:total], point_out[:total], pixel_out[:total]
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the z-buffer kernel: ``make install`` runs it once."""
+    visible_projections(np.zeros((1, 3)), np.eye(3)[None], np.array([[0.0, 0.0, 100.0]]), np.eye(3), 2, 2, 0.0, 1)
 
 
 def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: PointSet,

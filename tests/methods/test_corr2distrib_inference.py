@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -425,3 +426,84 @@ def test_refinement_refits_a_pose_on_the_matches_it_explains_and_leaves_unsuppor
     R_all, t_all = refine_on_matches(*start, both_uv, both_X, K, params)
     error_one = np.abs(t_one[0] - t_true).max()
     assert error_one < 0.5 and error_one < np.abs(t_all[0] - t_true).max()
+
+
+# The z-buffer as whole-array numpy operations (one stacked buffer, np.minimum.at, a cv2 erosion for
+# the splat): the compiled kernel of visible_projections must give the same points, bit for bit.
+
+def _numpy_visible_projections(model_points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
+                               height: int, width: int, depth_tolerance: float | np.ndarray = 0.0,
+                               splat_radius: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The z-buffer as numpy computed it before the compiled kernel (same arguments and result)."""
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+    K = np.asarray(K, dtype=np.float64)
+    poses, count = len(R), len(model_points)
+    # Homogeneous pixels K (R X + t) as one matrix product; K's last row is (0, 0, 1), so the
+    # third coordinate is the depth.
+    projection = (K @ R).astype(np.float32).reshape(poses * 3, 3)
+    offset = (t @ K.T).astype(np.float32)
+    homogeneous = (projection @ np.asarray(model_points, dtype=np.float32).T).reshape(poses, 3, count)
+    homogeneous += offset[:, :, None]
+    depth = homogeneous[:, 2]                                      # (P, N)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse_depth = np.float32(1) / depth
+        u = homogeneous[:, 0] * inverse_depth
+        v = homogeneous[:, 1] * inverse_depth
+        # The nearest pixel centre round(u) is inside iff -0.5 <= u < width - 0.5 (NaN fails).
+        inside = (depth > 0) & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+    # The inside entries as flat indices into (P, N): one 1-D gather each, poses and points only
+    # for the visible ones at the end.
+    flat = np.flatnonzero(inside)
+    if len(flat) == 0:
+        return flat, flat, np.zeros(0, np.int64)
+    # u + 0.5 >= 0 inside, so truncation is the floor; int32 halves the index traffic.
+    column = (u.reshape(-1)[flat] + np.float32(0.5)).astype(np.int32)
+    row = (v.reshape(-1)[flat] + np.float32(0.5)).astype(np.int32)
+    depth = depth.reshape(-1)[flat]
+    pose = (flat // count).astype(np.int32)
+    # Z-buffer over (pose, pixel) slots, restricted to the box the projections cover, each pose's box
+    # with r rows of +inf above and below so that one 2-D erosion over all poses stacked cannot mix them.
+    r = int(splat_radius)
+    top, left = int(row.min()), int(column.min())
+    box_height, box_width = int(row.max()) - top + 1 + 2 * r, int(column.max()) - left + 1
+    index_type = np.int32 if poses * box_height * box_width < 2 ** 31 else np.int64
+    slot = pose.astype(index_type) * (box_height * box_width)
+    slot += (row - (top - r)) * box_width
+    slot += column - left
+    nearest = np.full(poses * box_height * box_width, np.inf, dtype=np.float32)
+    np.minimum.at(nearest, slot, depth)
+    if r > 0:  # the minimum over each pixel's (2r + 1)^2 window (outside the box: +inf)
+        nearest = cv2.erode(nearest.reshape(poses * box_height, box_width), np.ones((2 * r + 1, 2 * r + 1), np.uint8),
+                            borderType=cv2.BORDER_CONSTANT, borderValue=np.inf).reshape(-1)
+    if np.ndim(depth_tolerance) == 0:
+        visible = depth <= nearest[slot] + np.float32(depth_tolerance)
+    else:
+        visible = depth <= nearest[slot] + np.asarray(depth_tolerance, dtype=np.float32)[pose]
+    flat = flat[visible]
+    pose = flat // count
+    pixel = row[visible].astype(np.int64) * width + column[visible]
+    return pose, flat - pose * count, pixel
+
+
+
+def test_zbuffer_kernel_equals_the_numpy_zbuffer():
+    rng = np.random.default_rng(7)
+    K = np.array([[120.0, 0.0, 47.3], [0.0, 121.0, 48.1], [0.0, 0.0, 1.0]])
+    for trial in range(24):
+        model_points = rng.normal(size=(1500, 3)) * [30.0, 20.0, 10.0]
+        poses = int(rng.integers(1, 40))
+        R = random_rotations(poses, rng)
+        t = np.array([0.0, 0.0, 300.0]) + rng.normal(size=(poses, 3)) * [20.0, 20.0, 100.0]
+        if trial % 4 == 0:
+            t[:, 2] = rng.uniform(-20.0, 60.0, poses)  # points behind, at and just in front of the camera
+        tolerance = rng.uniform(0.0, 3.0, poses) if trial % 2 else float(rng.uniform(0.0, 2.0))
+        height, width = (96, 96) if trial % 3 else (64, 80)
+        radius = trial % 4
+        with np.errstate(all="ignore"):
+            want = _numpy_visible_projections(model_points, R, t, K, height, width, tolerance, radius)
+        got = visible_projections(model_points, R, t, K, height, width, tolerance, radius)
+        assert len(want[0]) > 0 or trial % 4 == 0
+        for g, w in zip(got, want):
+            assert g.dtype == w.dtype
+            np.testing.assert_array_equal(g, w)
