@@ -627,9 +627,13 @@ def _zbuffer_visible(homogeneous, height, width, tolerance, radius):
             u = homogeneous[p, 0, n] * inverse
             v = homogeneous[p, 1, n] * inverse
             # The nearest pixel centre round(u) is inside iff -0.5 <= u < width - 0.5 (NaN fails);
-            # u + 0.5 >= 0 there, so truncation is the floor.
+            # u + 0.5 >= 0 there, so truncation is the floor. (In float32, 0.49999997 + 0.5 rounds to
+            # 1: on a crop 1 pixel high or wide such a point would land outside; it is dropped.)
+            row, column = -1, -1
             if depth > 0 and u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5:
-                pixel = np.int64(np.int32(v + half)) * width + np.int32(u + half)
+                row, column = np.int32(v + half), np.int32(u + half)
+            if 0 <= row < height and 0 <= column < width:
+                pixel = np.int64(row) * width + column
                 where[n], depth_of[n] = pixel, depth
                 if depth < nearest[pixel]:
                     nearest[pixel] = depth

@@ -507,3 +507,10 @@ def test_zbuffer_kernel_equals_the_numpy_zbuffer():
         for g, w in zip(got, want):
             assert g.dtype == w.dtype
             np.testing.assert_array_equal(g, w)
+
+
+def test_zbuffer_drops_what_float32_rounding_puts_outside_a_one_pixel_crop():
+    """v = 0.49999997 passes v < height - 0.5 on a 1-pixel-high crop, but v + 0.5 rounds to row 1."""
+    point = np.array([[0.0, 0.49999997, 1.0], [0.2, 0.1, 1.0]])
+    pose, index, pixel = visible_projections(point, np.eye(3)[None], np.zeros((1, 3)), np.eye(3), 1, 3)
+    assert list(index) == [1] and list(pixel) == [0]
