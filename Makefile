@@ -148,24 +148,29 @@ train-cpu64: data
 # BOP-Distrib GT (candidate symmetries from the CAD models). Every step resumes or skips finished work.
 # The first 5,750 steps (`--preset cpu --out $(TLESS_RUN)`, its 30,000-step schedule stopped there, on the 5,000
 # renders below; 0.75 s per step on one core with the other busy) are committed without the optimiser state
-# (TLESS_START); the train step continues from them for the other 24,250 with a schedule that follows the first
-# run's: lr 4.57e-3 (its value at step 5,750), cosine to 0, the smoothness term from step 24,000 of 30,000
-# (frame_smooth_start 0.7526 of the 24,250), seed 1 (new batches and crops). About 5 h on one core.
+# (TLESS_START). A continuation from them followed the first run's schedule for the other 24,250 steps (`--param
+# init=$(TLESS_START) --param steps=24250 --param lr=4.57e-3 --param frame_smooth_start=0.7526 --param seed=1 --out
+# $(TLESS_RUN)_cont`: lr 4.57e-3, its value at step 5,750, cosine to 0; the smoothness term from step 24,000 of
+# 30,000) and was stopped after 9,000 of them (14,750 in all; 0.4-0.67 s per step), committed without the optimiser
+# state too (TLESS_MIDDLE). The train step continues from those for the last 15,250 steps the same way: lr 3.20e-3
+# (the continuation's value at its step 9,000), cosine to 0, the smoothness term from step 24,000 of 30,000
+# (frame_smooth_start 0.6066 of the 15,250), seed 2 (new batches and crops). About 2-3 h on one core.
 TLESS_OBJECTS := 2 25 29 30
 TLESS_RUN := results/train/corr2distrib_tless-s1_cpu64
 TLESS_START := methods/corr2distrib/weights/tless-s1-cpu64-step5750.pt
+TLESS_MIDDLE := methods/corr2distrib/weights/tless-s1-cpu64-step14750.pt
 eval-tless: install
 	$(VENV)/bin/bopdist synth --models $(BOP_PATH)/tless/models_cad --objects $(TLESS_OBJECTS) --name tless-s1 \
 		--splits train_pbr --out $(DATA_ROOT)
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset tless-s1 --bop-path $(DATA_ROOT) --preset cpu \
-		--param init=$(TLESS_START) --param steps=24250 --param lr=4.57e-3 --param frame_smooth_start=0.7526 \
-		--param seed=1 --out $(TLESS_RUN)_cont
+		--param init=$(TLESS_MIDDLE) --param steps=15250 --param lr=3.20e-3 --param frame_smooth_start=0.6066 \
+		--param seed=2 --out $(TLESS_RUN)_cont2
 	$(VENV)/bin/bopdist symmetries --dataset tless --bop-path $(BOP_PATH) --out results/tless-candidates --quiet
 	$(VENV)/bin/bopdist annotate --dataset tless --bop-path $(BOP_PATH) --candidates results/tless-candidates \
 		--out results/tless-distrib
 	$(VENV)/bin/bopdist gt-info --dataset tless --split test --bop-path $(BOP_PATH) --out results/tless-gtinfo --quiet
 	$(VENV)/bin/python bench/bench_corr2distrib.py --dataset tless --bop-path $(BOP_PATH) \
-		--distrib-root results/tless-distrib --gt-info-root results/tless-gtinfo --param weights=$(TLESS_RUN)_cont/model.pt \
+		--distrib-root results/tless-distrib --gt-info-root results/tless-gtinfo --param weights=$(TLESS_RUN)_cont2/model.pt \
 		--param models=$(BOP_PATH)/tless/models_cad --out results/corr2distrib-tless-real
 
 # How the BOP-Distrib GT of the real slice (|G_k| per object) and the ranking of its submissions move with
