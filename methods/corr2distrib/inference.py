@@ -571,6 +571,20 @@ def refine_on_matches(R: np.ndarray, t: np.ndarray, uv: np.ndarray, model_points
 # --------------------------------------------------------------------------------------------
 
 
+def homogeneous_pixels(model_points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Homogeneous pixels K (R X + t) of model points (N, 3) under poses R (P, 3, 3), t (P, 3): (P, 3, N)
+    float32, one matrix product; K's last row is (0, 0, 1), so the third coordinate is the depth."""
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+    K = np.asarray(K, dtype=np.float64)
+    poses, count = len(R), len(model_points)
+    projection = (K @ R).astype(np.float32).reshape(poses * 3, 3)
+    offset = (t @ K.T).astype(np.float32)
+    homogeneous = (projection @ np.asarray(model_points, dtype=np.float32).T).reshape(poses, 3, count)
+    homogeneous += offset[:, :, None]
+    return homogeneous
+
+
 def visible_projections(model_points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
                         height: int, width: int, depth_tolerance: float | np.ndarray = 0.0,
                         splat_radius: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -586,17 +600,8 @@ def visible_projections(model_points: np.ndarray, R: np.ndarray, t: np.ndarray, 
     surfaces do not hide themselves). Returns (pose (V,), point (V,), pixel (V,)) int64,
     pixel = row * width + column, ordered by pose then point.
     """
-    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
-    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
-    K = np.asarray(K, dtype=np.float64)
-    poses, count = len(R), len(model_points)
-    # Homogeneous pixels K (R X + t) as one matrix product; K's last row is (0, 0, 1), so the
-    # third coordinate is the depth.
-    projection = (K @ R).astype(np.float32).reshape(poses * 3, 3)
-    offset = (t @ K.T).astype(np.float32)
-    homogeneous = (projection @ np.asarray(model_points, dtype=np.float32).T).reshape(poses, 3, count)
-    homogeneous += offset[:, :, None]
-    tolerance = np.broadcast_to(np.asarray(depth_tolerance, dtype=np.float32), (poses,))
+    homogeneous = homogeneous_pixels(model_points, R, t, K)
+    tolerance = np.broadcast_to(np.asarray(depth_tolerance, dtype=np.float32), (len(homogeneous),))
     return _zbuffer_visible(homogeneous, int(height), int(width), np.ascontiguousarray(tolerance),
                             int(splat_radius))
 

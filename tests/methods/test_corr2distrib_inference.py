@@ -13,6 +13,7 @@ from methods.corr2distrib.inference import (
     Stage1Output,
     density_filter,
     dense_groups,
+    homogeneous_pixels,
     infer,
     rotation_hypotheses,
     score_filter,
@@ -435,16 +436,8 @@ def _numpy_visible_projections(model_points: np.ndarray, R: np.ndarray, t: np.nd
                                height: int, width: int, depth_tolerance: float | np.ndarray = 0.0,
                                splat_radius: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The z-buffer as numpy computed it before the compiled kernel (same arguments and result)."""
-    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
-    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
-    K = np.asarray(K, dtype=np.float64)
-    poses, count = len(R), len(model_points)
-    # Homogeneous pixels K (R X + t) as one matrix product; K's last row is (0, 0, 1), so the
-    # third coordinate is the depth.
-    projection = (K @ R).astype(np.float32).reshape(poses * 3, 3)
-    offset = (t @ K.T).astype(np.float32)
-    homogeneous = (projection @ np.asarray(model_points, dtype=np.float32).T).reshape(poses, 3, count)
-    homogeneous += offset[:, :, None]
+    homogeneous = homogeneous_pixels(model_points, R, t, K)
+    poses, count = len(homogeneous), len(model_points)
     depth = homogeneous[:, 2]                                      # (P, N)
     with np.errstate(divide="ignore", invalid="ignore"):
         inverse_depth = np.float32(1) / depth
