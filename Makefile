@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-cpu64 eval-tless sensitivity clean
+.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-cpu64 train-tless eval-tless sensitivity clean
 
 install: system-packages $(VENV)/.installed
 
@@ -143,34 +143,40 @@ train-cpu64: data
 		--param init=$(TRAIN64_START) --param steps=7000 --param lr=4e-3 --param frame_smooth_start=0.5429 \
 		--param seed=1 --out $(TRAIN64_RUN)_cont
 
-# Real images: the `cpu` preset (64 px, per-object outputs, 30,000 steps) trained on synthetic renders of the T-LESS CAD models of scene 1
-# (objects 2, 25, 29, 30), evaluated with GT crops on the 50 real test images of ../shared under
-# BOP-Distrib GT (candidate symmetries from the CAD models). Every step resumes or skips finished work.
-# The first 5,750 steps (`--preset cpu --out $(TLESS_RUN)`, its 30,000-step schedule stopped there, on the 5,000
-# renders below; 0.75 s per step on one core with the other busy) are committed without the optimiser state
-# (TLESS_START). A continuation from them followed the first run's schedule for the other 24,250 steps (`--param
-# init=$(TLESS_START) --param steps=24250 --param lr=4.57e-3 --param frame_smooth_start=0.7526 --param seed=1 --out
-# $(TLESS_RUN)_cont`: lr 4.57e-3, its value at step 5,750, cosine to 0; the smoothness term from step 24,000 of
-# 30,000) and was stopped after 9,000 of them (14,750 in all; 0.4-0.67 s per step), committed without the optimiser
-# state too (TLESS_MIDDLE). The train step continues from those for the last 15,250 steps the same way: lr 3.20e-3
-# (the continuation's value at its step 9,000), cosine to 0, the smoothness term from step 24,000 of 30,000
-# (frame_smooth_start 0.6066 of the 15,250), seed 2 (new batches and crops). About 2-3 h on one core.
+# Real images: the `cpu` preset (64 px, per-object outputs) trained on synthetic renders of the T-LESS CAD models of
+# scene 1 (objects 2, 25, 29, 30) and nothing else, evaluated with GT crops on the 50 real test images of ../shared
+# under BOP-Distrib GT (candidate symmetries from the CAD models). `make eval-tless` scores the bundled weights
+# (TLESS_WEIGHTS, a few minutes); `make train-tless` reproduces them, every stage with its command, so that
+# `make train-tless eval-tless TLESS_WEIGHTS=$(TLESS_RUN)_cont2/model.pt` is the whole run end to end. Every step
+# resumes or skips finished work.
+# Stage 1, 5,750 steps (`--preset cpu --out $(TLESS_RUN)`, its 30,000-step schedule stopped there, on the 5,000
+# renders below; 0.75 s per step on one core with the other busy), committed without the optimiser state
+# (TLESS_START). Stage 2 continued from them with the first schedule's rest (lr 4.57e-3, its value at step 5,750,
+# cosine to 0 over 24,250 steps, the smoothness term from step 24,000 of 30,000, seed 1) and was stopped after 9,000
+# steps (14,750 in all; 0.4-0.67 s per step), committed without the optimiser state too (TLESS_MIDDLE). Stage 3
+# continues from those with a shorter schedule of its own so that the run ends at 24,000 steps: lr 3.20e-3 (stage
+# 2's value where it stopped), cosine to 0 over 9,250 steps, the smoothness term on the key frames in the last 20 %
+# of the 24,000 (from step 19,200: frame_smooth_start 0.4811 of the 9,250), seed 2 (new batches and crops), and
+# installs its model.pt as the bundled weights. About 80 min on one core.
 TLESS_OBJECTS := 2 25 29 30
 TLESS_RUN := results/train/corr2distrib_tless-s1_cpu64
 TLESS_START := methods/corr2distrib/weights/tless-s1-cpu64-step5750.pt
 TLESS_MIDDLE := methods/corr2distrib/weights/tless-s1-cpu64-step14750.pt
-eval-tless: install
+TLESS_WEIGHTS ?= methods/corr2distrib/weights/tless-s1-cpu64.pt
+train-tless: install
 	$(VENV)/bin/bopdist synth --models $(BOP_PATH)/tless/models_cad --objects $(TLESS_OBJECTS) --name tless-s1 \
 		--splits train_pbr --out $(DATA_ROOT)
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset tless-s1 --bop-path $(DATA_ROOT) --preset cpu \
-		--param init=$(TLESS_MIDDLE) --param steps=15250 --param lr=3.20e-3 --param frame_smooth_start=0.6066 \
-		--param seed=2 --out $(TLESS_RUN)_cont2
+		--param init=$(TLESS_MIDDLE) --param steps=9250 --param lr=3.20e-3 --param frame_smooth_start=0.4811 \
+		--param seed=2 --out $(TLESS_RUN)_cont2 --install $(TLESS_WEIGHTS)
+
+eval-tless: install
 	$(VENV)/bin/bopdist symmetries --dataset tless --bop-path $(BOP_PATH) --out results/tless-candidates --quiet
 	$(VENV)/bin/bopdist annotate --dataset tless --bop-path $(BOP_PATH) --candidates results/tless-candidates \
 		--out results/tless-distrib
 	$(VENV)/bin/bopdist gt-info --dataset tless --split test --bop-path $(BOP_PATH) --out results/tless-gtinfo --quiet
 	$(VENV)/bin/python bench/bench_corr2distrib.py --dataset tless --bop-path $(BOP_PATH) \
-		--distrib-root results/tless-distrib --gt-info-root results/tless-gtinfo --param weights=$(TLESS_RUN)_cont2/model.pt \
+		--distrib-root results/tless-distrib --gt-info-root results/tless-gtinfo --param weights=$(TLESS_WEIGHTS) \
 		--param models=$(BOP_PATH)/tless/models_cad --out results/corr2distrib-tless-real
 
 # How the BOP-Distrib GT of the real slice (|G_k| per object) and the ranking of its submissions move with
