@@ -146,9 +146,9 @@ train-cpu64: data
 # Real images: the `cpu` preset (64 px, per-object outputs) trained on synthetic renders of the T-LESS CAD models of
 # scene 1 (objects 2, 25, 29, 30) and nothing else, evaluated with GT crops on the 50 real test images of ../shared
 # under BOP-Distrib GT (candidate symmetries from the CAD models). `make eval-tless` scores the bundled weights
-# (TLESS_WEIGHTS, a few minutes); `make train-tless` reproduces them, every stage with its command, so that
-# `make train-tless eval-tless TLESS_WEIGHTS=$(TLESS_RUN)_cont2/model.pt` is the whole run end to end. Every step
-# resumes or skips finished work.
+# (TLESS_WEIGHTS, a few minutes; where that file is missing it trains it first, so the run is end to end);
+# `make train-tless` reproduces them, every stage with its command, and `make train-tless eval-tless` is the whole
+# run from the CAD models to the scores. Every step resumes or skips finished work.
 # Stage 1, 5,750 steps (`--preset cpu --out $(TLESS_RUN)`, its 30,000-step schedule stopped there, on the 5,000
 # renders below; 0.75 s per step on one core with the other busy), committed without the optimiser state
 # (TLESS_START). Stage 2 continued from them with the first schedule's rest (lr 4.57e-3, its value at step 5,750,
@@ -170,7 +170,11 @@ train-tless: install
 		--param init=$(TLESS_MIDDLE) --param steps=9250 --param lr=3.20e-3 --param frame_smooth_start=0.4811 \
 		--param seed=2 --out $(TLESS_RUN)_cont2 --install $(TLESS_WEIGHTS)
 
-eval-tless: install
+# Only where the weights file is missing: a committed one is scored as it is (never retrained behind the user's back).
+$(TLESS_WEIGHTS):
+	$(MAKE) train-tless TLESS_WEIGHTS=$(TLESS_WEIGHTS)
+
+eval-tless: install | $(TLESS_WEIGHTS)
 	$(VENV)/bin/bopdist symmetries --dataset tless --bop-path $(BOP_PATH) --out results/tless-candidates --quiet
 	$(VENV)/bin/bopdist annotate --dataset tless --bop-path $(BOP_PATH) --candidates results/tless-candidates \
 		--out results/tless-distrib
