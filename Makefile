@@ -135,29 +135,35 @@ train: data
 # 30,000-step schedule stopped there); their weights are committed (TRAIN64_START, without the optimiser state,
 # under 10 MB). This target continues from them for 7,000 steps with a schedule of its own: lr 4e-3 (the first
 # schedule's value at step 9,000), cosine to 0, the smoothness term from step 3,800 of 7,000 (12,800 of 16,000),
-# seed 1 (new batches and crops). About 0.85 s per step on one core with the other core busy (100 min). Resumable.
+# seed 1 (new batches and crops), negatives from the fixed pool as then (negative_pool=20000). About 0.85 s per step
+# on one core with the other core busy (100 min). Resumable.
 TRAIN64_RUN := results/train/corr2distrib_synth_cpu64
 TRAIN64_START := methods/corr2distrib/weights/synth-cpu64-step9000.pt
 train-cpu64: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu \
 		--param init=$(TRAIN64_START) --param steps=7000 --param lr=4e-3 --param frame_smooth_start=0.5429 \
-		--param seed=1 --out $(TRAIN64_RUN)_cont
+		--param seed=1 --param negative_pool=20000 --out $(TRAIN64_RUN)_cont
 
 # Real images: the `cpu` preset (64 px, per-object outputs) trained on synthetic renders of the T-LESS CAD models of
 # scene 1 (objects 2, 25, 29, 30) and nothing else, evaluated with GT crops on the 50 real test images of ../shared
 # under BOP-Distrib GT (candidate symmetries from the CAD models). `make eval-tless` scores the bundled weights
 # (TLESS_WEIGHTS, a few minutes; where that file is missing it trains it first, so the run is end to end);
-# `make train-tless` reproduces them, every stage with its command, and `make train-tless eval-tless` is the whole
-# run from the CAD models to the scores. Every step resumes or skips finished work.
-# Stage 1, 5,750 steps (`--preset cpu --out $(TLESS_RUN)`, its 30,000-step schedule stopped there, on the 5,000
-# renders below; 0.75 s per step on one core with the other busy), committed without the optimiser state
-# (TLESS_START). Stage 2 continued from them with the first schedule's rest (lr 4.57e-3, its value at step 5,750,
+# `make train-tless` runs the last stage that made them (the first two, stopped mid-schedule, are given below with
+# their parameters), and `make train-tless eval-tless` is the run from the committed stage-2 weights to the scores.
+# Every step resumes or skips finished work; not with -j (the weights file's rule would start a second training).
+# Stage 1, 5,750 steps (`--preset cpu --param negative_pool=20000 --out $(TLESS_RUN)`, its 30,000-step schedule
+# stopped there, on the 5,000 renders below; 0.75 s per step on one core with the other busy), committed without the
+# optimiser state (TLESS_START). Stage 2 continued from them with the first schedule's rest (lr 4.57e-3, its value at step 5,750,
 # cosine to 0 over 24,250 steps, the smoothness term from step 24,000 of 30,000, seed 1) and was stopped after 9,000
-# steps (14,750 in all; 0.4-0.67 s per step), committed without the optimiser state too (TLESS_MIDDLE). Stage 3
-# continues from those with a shorter schedule of its own so that the run ends at 24,000 steps: lr 3.20e-3 (stage
-# 2's value where it stopped), cosine to 0 over 9,250 steps, the smoothness term on the key frames in the last 20 %
-# of the 24,000 (from step 19,200: frame_smooth_start 0.4811 of the 9,250), seed 2 (new batches and crops), and
-# installs its model.pt as the bundled weights. About 80 min on one core.
+# steps (14,750 in all; 0.4-0.67 s per step), committed without the optimiser state too (TLESS_MIDDLE). Both drew
+# their InfoNCE negatives from a fixed pool of 20,000 points per object (negative_pool=20000, what the code did then;
+# the `cpu` preset's default is now 0).
+# Stage 3 continues from those with a shorter schedule of its own so that the run ends at 24,000 steps: lr 3.20e-3
+# (stage 2's value where it stopped), cosine to 0 over 9,250 steps, the smoothness term on the key frames in the last
+# 20 % of the 24,000 (from step 19,200: frame_smooth_start 0.4811 of the 9,250), seed 2 (new batches and crops), and
+# fresh negatives at every step (negative_pool=0: the same stage with the fixed pool learnt the pool by heart and
+# fell to P_MPD 0.048 on the real images, docs/corr2distrib.md). It installs its model.pt as the bundled weights.
+# About 60 min on one core (the renders 11 min more where they are missing).
 TLESS_OBJECTS := 2 25 29 30
 TLESS_RUN := results/train/corr2distrib_tless-s1_cpu64
 TLESS_START := methods/corr2distrib/weights/tless-s1-cpu64-step5750.pt
@@ -168,7 +174,7 @@ train-tless: install
 		--splits train_pbr --out $(DATA_ROOT)
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset tless-s1 --bop-path $(DATA_ROOT) --preset cpu \
 		--param init=$(TLESS_MIDDLE) --param steps=9250 --param lr=3.20e-3 --param frame_smooth_start=0.4811 \
-		--param seed=2 --out $(TLESS_RUN)_cont2 --install $(TLESS_WEIGHTS)
+		--param seed=2 --param negative_pool=0 --out $(TLESS_RUN)_fresh --install $(TLESS_WEIGHTS)
 
 # Only where the weights file is missing: a committed one is scored as it is (never retrained behind the user's back).
 $(TLESS_WEIGHTS):
@@ -181,7 +187,7 @@ eval-tless: install | $(TLESS_WEIGHTS)
 	$(VENV)/bin/bopdist gt-info --dataset tless --split test --bop-path $(BOP_PATH) --out results/tless-gtinfo --quiet
 	$(VENV)/bin/python bench/bench_corr2distrib.py --dataset tless --bop-path $(BOP_PATH) \
 		--distrib-root results/tless-distrib --gt-info-root results/tless-gtinfo --param weights=$(TLESS_WEIGHTS) \
-		--param models=$(BOP_PATH)/tless/models_cad --out results/corr2distrib-tless-real
+		--param models=$(BOP_PATH)/tless/models_cad --out results/corr2distrib-tless-real/$(subst /,_,$(basename $(TLESS_WEIGHTS)))
 
 # How the BOP-Distrib GT of the real slice (|G_k| per object) and the ranking of its submissions move with
 # eps_d, eps_n and tau, one at a time around the SPEC defaults: results/sensitivity/sensitivity.md (table and

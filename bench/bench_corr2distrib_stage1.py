@@ -16,11 +16,17 @@ outside any training run's), with the network in eval mode:
   pixels) only moves the mode, and the PnP of its group does not use the frames;
 - key frame turn: the median geodesic angle between the keys' frames φ_LF(X), φ_LF(Y) at surface
   points 4-6 mm apart: how far the hypothesis of a match a few mm off the true point turns, even
-  with perfect query frames.
+  with perfect query frames;
+- InfoNCE against fresh negatives (area-uniform points drawn anew for every crop) and, for a network
+  trained with a fixed pool of negatives (``negative_pool`` > 0, every run before 2026-12-25), against
+  that pool: a network that learnt its pool by heart scores far lower against it than against fresh
+  points (chance is ln(1 + negatives)). The pool is the one of the checkpoint's own seed: for a run of
+  several stages, its last stage's.
 
 These are the numbers behind "the masks are learned, the descriptors are not" and tell recipes
 apart long before a full evaluation would. Last line: ``BENCH stage1 iou=.. match_median_mm=..
-match_within_10pct=.. frame_median_deg=.. frame_scatter_deg=.. key_turn_5mm_deg=..``.
+match_within_10pct=.. frame_median_deg=.. frame_scatter_deg=.. key_turn_5mm_deg=.. nce_fresh=..
+nce_own_pool=..`` (nan without a pool).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import sys  # noqa: E402
 from dataclasses import fields, replace  # noqa: E402
+import math  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -48,7 +55,8 @@ from bopdist_eval.geometry.symmetries import symmetry_transforms  # noqa: E402
 from methods.corr2distrib.data import load_crops  # noqa: E402
 from methods.corr2distrib.model import build_networks, load_checkpoint  # noqa: E402
 from methods.corr2distrib.networks import frames_from_output  # noqa: E402
-from methods.corr2distrib.train import TrainConfig, geodesic_angle, make_batch, surface_samples  # noqa: E402
+from methods.corr2distrib.train import (TrainConfig, geodesic_angle, losses, make_batch,  # noqa: E402
+                                        negative_sources, surface_samples)
 
 
 def chordal_mean(rotations: np.ndarray) -> np.ndarray:
@@ -105,10 +113,22 @@ def main() -> int:
     surfaces = surface_samples(dataset, full["obj_ids"], count=args.points, seed=12345)
     symmetries = {o: symmetry_transforms(info[o]) for o in full["obj_ids"]}
 
-    rows = []
+    # The negatives the run drew from (its pool: the seed and count of its config; an older checkpoint has
+    # none of the field: 20,000, what the code did then) and fresh ones.
+    pool_size = int(full.get("negative_pool", 20000))
+    fresh = negative_sources(dataset, full["obj_ids"], replace(config, negative_pool=0))
+    own_pool = (surface_samples(dataset, full["obj_ids"], count=pool_size, seed=int(full["seed"]))
+                if pool_size else None)
+    rows, nce_fresh, nce_pool = [], [], []
     with torch.no_grad():
         for b in range(args.batches):
             batch = make_batch(crops, surfaces, config, 10**9 + b)
+            draw = np.random.default_rng([b, 2])
+            negatives = [fresh[o].sample(config.negatives, draw) for o in batch.obj_ids]
+            nce_fresh.append(float(losses(query, keys, replace(batch, negatives=negatives), config)["nce"]))
+            if own_pool is not None:
+                negatives = [own_pool[o][draw.integers(0, pool_size, config.negatives)] for o in batch.obj_ids]
+                nce_pool.append(float(losses(query, keys, replace(batch, negatives=negatives), config)["nce"]))
             index = [keys.index(o) for o in batch.obj_ids] if query.objects > 1 else None
             mask_logits, descriptors, frame_channels = query(batch.images, index)
             for i, obj_id in enumerate(batch.obj_ids):
@@ -151,7 +171,8 @@ def main() -> int:
     print(f"BENCH stage1 iou={table['iou'].mean():.3f} match_median_mm={table['match_mm'].median():.1f} "
           f"match_within_10pct={table['within_10pct'].mean():.3f} frame_median_deg={table['frame_deg'].median():.1f} "
           f"frame_scatter_deg={table['scatter_deg'].median():.1f} "
-          f"key_turn_5mm_deg={np.median(list(turns.values())):.1f}")
+          f"key_turn_5mm_deg={np.median(list(turns.values())):.1f} nce_fresh={np.mean(nce_fresh):.3f} "
+          f"nce_own_pool={np.mean(nce_pool) if nce_pool else math.nan:.3f} (chance {math.log(1 + config.negatives):.3f})")
     return 0
 
 

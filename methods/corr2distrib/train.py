@@ -34,7 +34,7 @@ from torch.nn import functional as F
 
 from bopdist_eval.api import TrainRequest
 from bopdist_eval.data.datasets import BopDataset
-from bopdist_eval.geometry.surface import sample_surface
+from bopdist_eval.geometry.surface import SurfaceSampler, sample_surface
 from bopdist_eval.io import (DataFileError, atomic_path, atomic_write_text, check_output_file, check_output_folder,
                              check_outputs)
 from methods.corr2distrib.data import CropParams, CropSet, check_crops_folder, prepare_crops
@@ -106,6 +106,12 @@ class TrainConfig:
     clip_per_network: bool = False
     frame_weight_late: float | None = None
     frame_weight_start: float = 0.8
+    # The InfoNCE negatives: 0 draws fresh points on the mesh for every crop of every batch; N > 0
+    # draws them from one pool of N surface points fixed for the whole run, which the keys learn by
+    # heart (a SIREN can single out 20,000 points: measured, a network trained so scores InfoNCE 1.8
+    # against its own pool and 21 against any other, worse than chance). N is what the runs before
+    # 2026-12-25 did (20,000), kept so that they reproduce; checkpoints without the field are those.
+    negative_pool: int = 20000
 
     def __post_init__(self):
         if self.optimizer not in ("adam", "adamw"):
@@ -114,6 +120,8 @@ class TrainConfig:
             raise ValueError(f"schedule must be cosine or constant, got {self.schedule!r}")
         if not 0.0 <= self.frame_smooth_start <= 1.0 or not 0.0 <= self.frame_weight_start <= 1.0:
             raise ValueError("frame_smooth_start and frame_weight_start are fractions of the run, in [0, 1]")
+        if self.negative_pool < 0:
+            raise ValueError(f"negative_pool must be 0 (fresh negatives) or a pool size, got {self.negative_pool}")
         if self.crop_size % 32:
             raise ValueError(f"crop_size must be a multiple of 32, got {self.crop_size}")
         if isinstance(self.decoder_channels, str):  # --param decoder_channels=512,256,256,128,64 ("": none)
@@ -141,7 +149,7 @@ PRESETS = {
     # the other core busy (the review estimated 0.34 s, half a 96 px step). Key frames are free for the first 80 % of the run, then smoothed. (The pooled frame path,
     # global_frame, is off: not better after 1,200 steps, and with 8 separate object heads much worse.)
     "cpu": TrainConfig(crop_size=64, object_heads=True, steps=30000, frame_smooth_weight=1.0,
-                       frame_smooth_start=0.8),
+                       frame_smooth_start=0.8, negative_pool=0),
     # What the bundled synth-cpu.pt was trained with (96 px, one shared head; `make train`).
     "cpu-v1": TrainConfig(preset="cpu-v1"),
     # The paper's configuration as far as it is stated (SurfEmb's code, which Corr2Distrib builds on):
@@ -153,7 +161,7 @@ PRESETS = {
                          decoder_channels=(512, 256, 256, 128, 64), object_heads=True, frame_repr="axis_angle",
                          siren_width=256, positives=1024, negatives=1024, model_points=50000, steps=100000,
                          optimizer="adam", lr=1e-4, key_lr_scale=0.3, weight_decay=0.0, warmup_steps=2000,
-                         schedule="constant", clip_grad=0.0, threads=0),
+                         schedule="constant", clip_grad=0.0, threads=0, negative_pool=0),
 }
 
 
@@ -192,7 +200,10 @@ class Batch:
     offsets: list[np.ndarray] | None = None  # per crop (P, 3) mm: δ of the frame smoothness term
 
 
-def make_batch(crops: CropSet, surfaces: dict[int, np.ndarray], config: TrainConfig, step: int) -> Batch:
+def make_batch(crops: CropSet, surfaces: dict[int, "np.ndarray | SurfaceSampler"], config: TrainConfig,
+               step: int) -> Batch:
+    """The batch of a step, from default_rng([seed, step]) alone. surfaces: per object, a fixed pool of
+    points (N, 3) the negatives are drawn from, or a SurfaceSampler for fresh ones (negative_sources)."""
     rng = np.random.default_rng([config.seed, step])
     index = rng.integers(0, len(crops), config.batch_size)
     images, visible, amodal, obj_ids, pixels, points, negatives, rotations = [], [], [], [], [], [], [], []
@@ -216,7 +227,8 @@ def make_batch(crops: CropSet, surfaces: dict[int, np.ndarray], config: TrainCon
         points.append(crops.coord_min[obj_id] + (quantised + 0.5) * crops.coord_scale[obj_id])
         pixels.append(np.stack([v[pick], u[pick]], axis=1))
         surface = surfaces[obj_id]
-        negatives.append(surface[rng.integers(0, len(surface), config.negatives)])
+        negatives.append(surface.sample(config.negatives, rng) if isinstance(surface, SurfaceSampler)
+                         else surface[rng.integers(0, len(surface), config.negatives)])
         obj_ids.append(obj_id)
         rotations.append(_rotation_z(turns) @ crops.records["R"][i])
     offsets = None
@@ -284,6 +296,18 @@ def object_spheres(dataset: BopDataset, obj_ids: list[int]) -> tuple[list, list]
         centres.append(centre.tolist())
         radii.append(float(np.linalg.norm(points - centre, axis=1).max()))
     return centres, radii
+
+
+def negative_sources(dataset: BopDataset, obj_ids: list[int], config: TrainConfig) -> dict:
+    """Per object, what make_batch draws the InfoNCE negatives from: a SurfaceSampler (fresh points,
+    ``negative_pool`` 0) or the run's fixed pool of ``negative_pool`` points."""
+    if config.negative_pool:
+        return surface_samples(dataset, obj_ids, count=config.negative_pool, seed=config.seed)
+    out = {}
+    for obj_id in obj_ids:
+        mesh = dataset.mesh(obj_id)
+        out[obj_id] = SurfaceSampler(mesh.vertices, mesh.faces)
+    return out
 
 
 def surface_samples(dataset: BopDataset, obj_ids: list[int], count: int = 20000, seed: int = 0) -> dict:
@@ -425,7 +449,7 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
         start = load_init(config.init, full_config)
         query.load_state_dict(start["query"])
         keys.load_state_dict(start["keys"])
-    surfaces = surface_samples(dataset, obj_ids, seed=config.seed)
+    surfaces = negative_sources(dataset, obj_ids, config)
     query.train()
     keys.train()
 

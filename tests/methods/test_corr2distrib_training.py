@@ -339,3 +339,59 @@ def test_a_checkpoint_without_the_object_fields_has_one_shared_head(trained):
     assert query.objects == 1
     query.load_state_dict(bundled["query"], strict=True)
     keys.load_state_dict(bundled["keys"], strict=True)
+
+
+def test_negatives_are_fresh_surface_points_in_the_presets_and_a_fixed_pool_only_on_request(trained, train_split):
+    # A fixed pool of negatives is a set the keys learn by heart (InfoNCE 1.8 against the run's own pool,
+    # 21 against any other, measured on the T-LESS run): the cpu and paper presets draw fresh ones.
+    from methods.corr2distrib.data import load_crops
+    from methods.corr2distrib.train import TrainConfig, make_batch, negative_sources, surface_samples
+    from bopdist_eval.geometry.surface import SurfaceSampler
+
+    out, _ = trained
+    crops = load_crops(out / "crops")
+    obj_ids = sorted(int(o) for o in np.unique(crops.records["obj_id"]))
+    assert preset_config("cpu").negative_pool == preset_config("paper").negative_pool == 0
+    assert preset_config("cpu-v1").negative_pool == TrainConfig().negative_pool == 20000  # as the old runs did
+    with pytest.raises(ValueError, match="negative_pool"):
+        TrainConfig(negative_pool=-1)
+    fresh = preset_config("cpu", **TINY)
+    sources = negative_sources(train_split, obj_ids, fresh)
+    assert all(isinstance(sources[o], SurfaceSampler) for o in obj_ids)
+    a, b = make_batch(crops, sources, fresh, 3), make_batch(crops, sources, fresh, 4)
+    assert all(n.shape == (fresh.negatives, 3) for n in a.negatives)
+    drawn = np.concatenate(a.negatives + b.negatives)
+    assert len(np.unique(drawn, axis=0)) == len(drawn)  # no point drawn twice, across steps
+    # The same step draws the same points (a resumed run sees an uninterrupted one's batches).
+    again = make_batch(crops, negative_sources(train_split, obj_ids, fresh), fresh, 3)
+    assert all(np.array_equal(p, q) for p, q in zip(a.negatives, again.negatives))
+    # Within the object's mesh (tests/geometry/test_surface.py tests the sampler's geometry itself).
+    for negatives, obj_id in zip(a.negatives, a.obj_ids):
+        mesh = train_split.mesh(obj_id)
+        corners = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]
+        lo, hi = corners.min((0, 1)), corners.max((0, 1))
+        assert np.all(negatives >= lo - 1e-9) and np.all(negatives <= hi + 1e-9)
+    pooled = preset_config("cpu", **{**TINY, "negative_pool": 300})
+    pool = negative_sources(train_split, obj_ids, pooled)
+    assert all(pool[o].shape == (300, 3) for o in obj_ids)
+    expected = surface_samples(train_split, obj_ids, count=300, seed=pooled.seed)  # the pool the old runs drew
+    assert all(np.array_equal(pool[o], expected[o]) for o in obj_ids)
+    batch = make_batch(crops, pool, pooled, 3)
+    for negatives, obj_id in zip(batch.negatives, batch.obj_ids):
+        assert np.all(np.any(np.all(negatives[:, None] == pool[obj_id][None], axis=2), axis=1))
+
+
+def test_a_run_saved_before_negative_pool_existed_resumes_only_as_the_pool_it_used(trained, train_split, tmp_path):
+    import shutil
+
+    out, _ = trained
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    checkpoint = torch.load(old / "last.pt", weights_only=False)
+    del checkpoint["config"]["negative_pool"]      # as every checkpoint written before the field
+    torch.save(checkpoint, old / "last.pt")
+    with pytest.raises(DataFileError, match="negative_pool differ"):
+        train(train_split, old, preset_config("cpu", **TINY), progress=False, crops_dir=out / "crops")
+    resumed = train(train_split, old, preset_config("cpu", **{**TINY, "negative_pool": 20000}), progress=False,
+                    crops_dir=out / "crops")
+    assert load_checkpoint(resumed)["step"] == 4
