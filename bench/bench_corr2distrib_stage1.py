@@ -55,8 +55,8 @@ from bopdist_eval.geometry.symmetries import symmetry_transforms  # noqa: E402
 from methods.corr2distrib.data import load_crops  # noqa: E402
 from methods.corr2distrib.model import build_networks, load_checkpoint  # noqa: E402
 from methods.corr2distrib.networks import frames_from_output  # noqa: E402
-from methods.corr2distrib.train import (TrainConfig, geodesic_angle, losses, make_batch,  # noqa: E402
-                                        negative_sources, surface_samples)
+from methods.corr2distrib.train import (TrainConfig, draw_negatives, geodesic_angle, losses,  # noqa: E402
+                                        make_batch, negative_sources, surface_samples)
 
 
 def chordal_mean(rotations: np.ndarray) -> np.ndarray:
@@ -124,11 +124,10 @@ def main() -> int:
         for b in range(args.batches):
             batch = make_batch(crops, surfaces, config, 10**9 + b)
             draw = np.random.default_rng([b, 2])
-            negatives = [fresh[o].sample(config.negatives, draw) for o in batch.obj_ids]
-            nce_fresh.append(float(losses(query, keys, replace(batch, negatives=negatives), config)["nce"]))
-            if own_pool is not None:
-                negatives = [own_pool[o][draw.integers(0, pool_size, config.negatives)] for o in batch.obj_ids]
-                nce_pool.append(float(losses(query, keys, replace(batch, negatives=negatives), config)["nce"]))
+            for sources, out in ((fresh, nce_fresh), (own_pool, nce_pool)):
+                if sources is not None:
+                    negatives = [draw_negatives(sources[o], config.negatives, draw) for o in batch.obj_ids]
+                    out.append(float(losses(query, keys, replace(batch, negatives=negatives), config)["nce"]))
             index = [keys.index(o) for o in batch.obj_ids] if query.objects > 1 else None
             mask_logits, descriptors, frame_channels = query(batch.images, index)
             for i, obj_id in enumerate(batch.obj_ids):

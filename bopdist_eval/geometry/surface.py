@@ -30,10 +30,12 @@ class SurfaceSampler:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
         self.corners, _, doubled = _faces(vertices, faces)
         self.cumulative = np.cumsum(doubled)
+        # A draw rounded up to the total area lands past the end: it goes to the last face with area.
+        self.last = int(np.flatnonzero(doubled > 0)[-1])
 
     def sample(self, count: int, rng: np.random.Generator) -> np.ndarray:
         drawn = rng.random(count) * self.cumulative[-1]
-        face = np.minimum(np.searchsorted(self.cumulative, drawn, side="right"), len(self.cumulative) - 1)
+        face = np.minimum(np.searchsorted(self.cumulative, drawn, side="right"), self.last)
         return _inside(self.corners[face], rng)
 
 

@@ -226,9 +226,7 @@ def make_batch(crops: CropSet, surfaces: dict[int, "np.ndarray | SurfaceSampler"
         quantised = coords[v[pick], u[pick]].astype(np.float32)
         points.append(crops.coord_min[obj_id] + (quantised + 0.5) * crops.coord_scale[obj_id])
         pixels.append(np.stack([v[pick], u[pick]], axis=1))
-        surface = surfaces[obj_id]
-        negatives.append(surface.sample(config.negatives, rng) if isinstance(surface, SurfaceSampler)
-                         else surface[rng.integers(0, len(surface), config.negatives)])
+        negatives.append(draw_negatives(surfaces[obj_id], config.negatives, rng))
         obj_ids.append(obj_id)
         rotations.append(_rotation_z(turns) @ crops.records["R"][i])
     offsets = None
@@ -303,11 +301,15 @@ def negative_sources(dataset: BopDataset, obj_ids: list[int], config: TrainConfi
     ``negative_pool`` 0) or the run's fixed pool of ``negative_pool`` points."""
     if config.negative_pool:
         return surface_samples(dataset, obj_ids, count=config.negative_pool, seed=config.seed)
-    out = {}
-    for obj_id in obj_ids:
-        mesh = dataset.mesh(obj_id)
-        out[obj_id] = SurfaceSampler(mesh.vertices, mesh.faces)
-    return out
+    meshes = {obj_id: dataset.mesh(obj_id) for obj_id in obj_ids}
+    return {obj_id: SurfaceSampler(mesh.vertices, mesh.faces) for obj_id, mesh in meshes.items()}
+
+
+def draw_negatives(source: "np.ndarray | SurfaceSampler", count: int, rng: np.random.Generator) -> np.ndarray:
+    """count negatives (count, 3) from one of negative_sources' values: fresh points or pool rows."""
+    if isinstance(source, SurfaceSampler):
+        return source.sample(count, rng)
+    return source[rng.integers(0, len(source), count)]
 
 
 def surface_samples(dataset: BopDataset, obj_ids: list[int], count: int = 20000, seed: int = 0) -> dict:
