@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-cpu64 train-tless eval-tless sensitivity clean
+.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-synth train-cpu64 train-tless eval-tless sensitivity clean
 
 install: system-packages $(VENV)/.installed
 
@@ -118,8 +118,11 @@ ablation: data-test
 # training split (5,000 steps, about an hour and a quarter on one core), then 9,000 more steps started from it
 # with a schedule of their own (lr 3e-3, another seed, 2 threads: about an hour and a half), then 4,000 steps
 # with the smoothness term on the keys' local frames (frame_smooth_weight; lr 2e-3, seed 2, one thread: about
-# 70 min). Resumable: rerun to continue; a finished stage is skipped.
+# 70 min; those 18,000 steps are committed as SYNTH_STEP18000, the weights bundled until 2026-12-25), then
+# `make train-synth`'s stage from them. Resumable: rerun to continue; a finished stage is skipped.
 TRAIN_RUN := results/train/corr2distrib_synth_cpu
+SYNTH_STEP18000 := methods/corr2distrib/weights/synth-cpu-step18000.pt
+SYNTH_WEIGHTS := methods/corr2distrib/weights/synth-cpu.pt
 train: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 --out $(TRAIN_RUN)
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
@@ -127,8 +130,20 @@ train: data
 		--out $(TRAIN_RUN)_cont
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
 		--param init=$(TRAIN_RUN)_cont/model.pt --param steps=4000 --param lr=2e-3 --param seed=2 --param threads=1 \
-		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 \
-		--out $(TRAIN_RUN)_smooth --install methods/corr2distrib/weights/synth-cpu.pt
+		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --out $(TRAIN_RUN)_smooth
+	$(MAKE) train-synth SYNTH_START=$(TRAIN_RUN)_smooth/model.pt
+
+# The last stage of the bundled weights, from the committed 18,000 steps (SYNTH_START; `make train` passes its
+# own stage 3, the same file): 8,000 steps with a schedule of their own (lr 2e-3 cosine to 0, seed 3), fresh
+# InfoNCE negatives at every step (negative_pool=0; the stages before drew them from a fixed pool), the frame
+# loss at 3x its weight (frame_weight=3: the A/B in docs/corr2distrib.md), the smoothness term throughout.
+# 65 min on one core (3,885 s; the other core partly busy). Installs its model.pt as the bundled weights.
+SYNTH_START ?= $(SYNTH_STEP18000)
+train-synth: data
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
+		--param init=$(SYNTH_START) --param steps=8000 --param lr=2e-3 --param seed=3 --param threads=1 \
+		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
+		--out $(TRAIN_RUN)_fw3 --install $(SYNTH_WEIGHTS)
 
 # The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %), the run meant to replace
 # the bundled weights: 16,000 steps in all. Its first 9,000 steps were trained in one sitting (`--preset cpu`, a

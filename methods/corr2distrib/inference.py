@@ -528,31 +528,19 @@ def refine_on_matches(R: np.ndarray, t: np.ndarray, uv: np.ndarray, model_points
     R_out, t_out = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
     X = np.ascontiguousarray(model_points, dtype=np.float64)
     uv = np.ascontiguousarray(uv, dtype=np.float64)
-    # Coordinates as rows (3, C) and (2, C): the projection is one (3, 3) @ (3, C) product and the
-    # reprojection error runs over contiguous rows, 4x faster than (C, 3) arrays here.
+    # Coordinates as rows (3, C), projected and tested in one compiled pass (a matrix product, 8 numpy
+    # passes and a lexsort before: 3x slower at the ~80,000 matches of a crop).
     X_rows, u_observed, v_observed = np.ascontiguousarray(X.T), uv[:, 0].copy(), uv[:, 1].copy()
     limit = params.ransac_reprojection_error ** 2
+    pixel = np.empty(0, dtype=np.int64) if pixel is None else np.ascontiguousarray(pixel, dtype=np.int64)
+    slots = int(pixel.max()) + 1 if len(pixel) else 0
+    best_error, best_index = np.empty(slots), np.full(slots, -1, dtype=np.int64)  # the kernel's scratch
     for i in range(len(R_out)):
         rvec, tvec = cv2.Rodrigues(R_out[i])[0], t_out[i].reshape(3, 1).copy()
         refit = False
         for _ in range(rounds):
-            homogeneous = (K @ cv2.Rodrigues(rvec)[0]) @ X_rows
-            homogeneous += K @ tvec
-            depth = homogeneous[2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inverse_depth = 1.0 / depth
-                error = homogeneous[0] * inverse_depth
-                error -= u_observed
-                error *= error
-                dv = homogeneous[1] * inverse_depth
-                dv -= v_observed
-                dv *= dv
-                error += dv  # squared pixel distance
-            inliers = np.flatnonzero((depth > 0) & (error < limit))
-            if pixel is not None and len(inliers):
-                order = inliers[np.lexsort((error[inliers], pixel[inliers]))]
-                first = np.concatenate([[True], pixel[order][1:] != pixel[order][:-1]])
-                inliers = np.sort(order[first])
+            inliers = _explained_matches(K @ cv2.Rodrigues(rvec)[0], (K @ tvec).reshape(3), X_rows, u_observed,
+                                         v_observed, pixel, limit, best_error, best_index)
             if len(inliers) < params.min_inliers:
                 break
             if len(inliers) > params.refine_points:
@@ -564,6 +552,50 @@ def refine_on_matches(R: np.ndarray, t: np.ndarray, uv: np.ndarray, model_points
         if refit:
             R_out[i], t_out[i] = cv2.Rodrigues(rvec)[0], tvec.reshape(3)
     return R_out, t_out
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _explained_matches(KR, Kt, X_rows, u_observed, v_observed, pixel, limit, best_error, best_index):
+    """The correspondences a pose explains, for :func:`refine_on_matches`, in two compiled passes: those in front of
+    the camera whose squared reprojection error (K R (3, 3) @ X_rows (3, C) + K t (3,), float64) is under limit;
+    with pixel ids (C,) (empty: every correspondence its own pixel), of each pixel's the one with the
+    least error (the first of equal ones). Returns their indices, ascending. best_error / best_index
+    (max pixel id + 1,) are scratch; best_index must be -1 everywhere, and is again on return."""
+    count = X_rows.shape[1]
+    errors = np.empty(count)  # first a branch-free pass over every correspondence (SIMD), then the selection
+    for c in range(count):
+        x, y, z = X_rows[0, c], X_rows[1, c], X_rows[2, c]
+        depth = KR[2, 0] * x + KR[2, 1] * y + KR[2, 2] * z + Kt[2]
+        inverse_depth = 1.0 / depth
+        du = (KR[0, 0] * x + KR[0, 1] * y + KR[0, 2] * z + Kt[0]) * inverse_depth - u_observed[c]
+        dv = (KR[1, 0] * x + KR[1, 1] * y + KR[1, 2] * z + Kt[1]) * inverse_depth - v_observed[c]
+        error = du * du + dv * dv
+        errors[c] = error if depth > 0 else np.inf
+    chosen = np.empty(count, dtype=np.int64)
+    found = 0
+    per_pixel = pixel.shape[0] > 0
+    for c in range(count):
+        error = errors[c]
+        if not error < limit:
+            continue
+        if not per_pixel:
+            chosen[found] = c
+            found += 1
+            continue
+        p = pixel[c]
+        if best_index[p] < 0:
+            chosen[found] = p  # the pixels with an inlier, in order of first inlier
+            found += 1
+            best_index[p], best_error[p] = c, error
+        elif error < best_error[p]:
+            best_index[p], best_error[p] = c, error
+    if per_pixel:
+        for i in range(found):
+            p = chosen[i]
+            chosen[i] = best_index[p]
+            best_index[p] = -1
+        chosen[:found].sort()
+    return chosen[:found].copy()
 
 
 # --------------------------------------------------------------------------------------------
@@ -662,8 +694,11 @@ def _zbuffer_visible(homogeneous, height, width, tolerance, radius):
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the z-buffer kernel: ``make install`` runs it once."""
+    """Compile (or load from numba's cache) the z-buffer and refit kernels: ``make install`` runs it once."""
     visible_projections(np.zeros((1, 3)), np.eye(3)[None], np.array([[0.0, 0.0, 100.0]]), np.eye(3), 2, 2, 0.0, 1)
+    for pixel in (np.zeros(1, dtype=np.int64), np.empty(0, dtype=np.int64)):
+        _explained_matches(np.eye(3), np.ones(3), np.ones((3, 1)), np.ones(1), np.ones(1), pixel, 1.0, np.empty(1),
+                           np.full(1, -1))
 
 
 def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: PointSet,

@@ -429,6 +429,42 @@ def test_refinement_refits_a_pose_on_the_matches_it_explains_and_leaves_unsuppor
     assert error_one < 0.5 and error_one < np.abs(t_all[0] - t_true).max()
 
 
+def test_the_refits_compiled_inlier_pass_picks_what_whole_array_numpy_picks():
+    # The reference: the projection and the error as whole-array numpy operations, each pixel's best
+    # inlier by a stable lexsort (the first of equal errors). Same inliers, index for index.
+    from methods.corr2distrib.inference import _explained_matches
+
+    rng = np.random.default_rng(5)
+    K = np.array([[200.0, 0.0, 48.0], [0.0, 200.0, 48.0], [0.0, 0.0, 1.0]])
+    KR = K @ rotation_vector_to_matrix(np.array([[0.3, 0.1, -0.2]]))[0]
+    count = 5000
+    X_rows = rng.uniform(-30, 30, (3, count))
+    X_rows[:, :50] *= 40.0  # some points behind the camera
+    Kt = K @ np.array([2.0, -1.0, 300.0])
+    homogeneous = KR @ X_rows + Kt[:, None]
+    uv_true = homogeneous[:2] / homogeneous[2]
+    u, v = (uv_true + rng.normal(0.0, 3.0, uv_true.shape)).copy()
+    u[100:110], v[100:110] = u[90], v[90]  # exact ties within a pixel
+    X_rows[:, 100:110] = X_rows[:, 90:91]
+    pixel = np.sort(rng.integers(0, 900, count))
+    pixel[90:110] = pixel[90]
+    limit = 16.0
+    depth = homogeneous[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse_depth = 1.0 / depth
+        error = (homogeneous[0] * inverse_depth - u) ** 2 + (homogeneous[1] * inverse_depth - v) ** 2
+    inliers = np.flatnonzero((depth > 0) & (error < limit))
+    assert 0 < len(inliers) < count and np.any(depth <= 0)
+    order = inliers[np.lexsort((error[inliers], pixel[inliers]))]
+    expected = np.sort(order[np.concatenate([[True], pixel[order][1:] != pixel[order][:-1]])])
+    best_error, best_index = np.empty(900), np.full(900, -1, dtype=np.int64)
+    got = _explained_matches(KR, Kt, X_rows, u, v, pixel, limit, best_error, best_index)
+    np.testing.assert_array_equal(got, expected)
+    assert np.all(best_index == -1)  # the scratch is clean for the next pose
+    np.testing.assert_array_equal(_explained_matches(KR, Kt, X_rows, u, v, np.empty(0, dtype=np.int64), limit,
+                                                     best_error, best_index), inliers)
+
+
 # The z-buffer as whole-array numpy operations (one stacked buffer, np.minimum.at, a cv2 erosion for
 # the splat): the compiled kernel of visible_projections must give the same points, bit for bit.
 

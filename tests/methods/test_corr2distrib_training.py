@@ -331,7 +331,7 @@ def test_a_checkpoint_without_the_object_fields_has_one_shared_head(trained):
         del config[name]
     query, _ = build_networks(config)
     assert query.objects == 1 and query.object_head is None and query.global_frame is None
-    # The bundled weights were written before these fields: their state dicts load into the rebuilt networks.
+    # The bundled weights (cpu-v1: one shared head) load strictly into the networks their config rebuilds.
     from methods.corr2distrib.method import DEFAULT_WEIGHTS
 
     bundled = load_checkpoint(DEFAULT_WEIGHTS)
