@@ -131,19 +131,21 @@ train: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
 		--param init=$(TRAIN_RUN)_cont/model.pt --param steps=4000 --param lr=2e-3 --param seed=2 --param threads=1 \
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --out $(TRAIN_RUN)_smooth
-	$(MAKE) train-synth SYNTH_START=$(TRAIN_RUN)_smooth/model.pt
+	$(MAKE) train-synth SYNTH_START=$(TRAIN_RUN)_smooth/model.pt SYNTH_RUN=$(TRAIN_RUN)_smooth_fw3
 
 # The last stage of the bundled weights, from the committed 18,000 steps (SYNTH_START; `make train` passes its
-# own stage 3, the same file): 8,000 steps with a schedule of their own (lr 2e-3 cosine to 0, seed 3), fresh
+# own stage 3, the same recipe, and a run folder of its own, SYNTH_RUN: a run folder resumes only from the
+# start it began with): 8,000 steps with a schedule of their own (lr 2e-3 cosine to 0, seed 3), fresh
 # InfoNCE negatives at every step (negative_pool=0; the stages before drew them from a fixed pool), the frame
 # loss at 3x its weight (frame_weight=3: the A/B in docs/corr2distrib.md), the smoothness term throughout.
 # 65 min on one core (3,885 s; the other core partly busy). Installs its model.pt as the bundled weights.
 SYNTH_START ?= $(SYNTH_STEP18000)
+SYNTH_RUN ?= $(TRAIN_RUN)_fw3
 train-synth: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
 		--param init=$(SYNTH_START) --param steps=8000 --param lr=2e-3 --param seed=3 --param threads=1 \
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
-		--out $(TRAIN_RUN)_fw3 --install $(SYNTH_WEIGHTS)
+		--out $(SYNTH_RUN) --install $(SYNTH_WEIGHTS)
 
 # The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %), the run meant to replace
 # the bundled weights: 16,000 steps in all. Its first 9,000 steps were trained in one sitting (`--preset cpu`, a

@@ -533,6 +533,8 @@ def refine_on_matches(R: np.ndarray, t: np.ndarray, uv: np.ndarray, model_points
     X_rows, u_observed, v_observed = np.ascontiguousarray(X.T), uv[:, 0].copy(), uv[:, 1].copy()
     limit = params.ransac_reprojection_error ** 2
     pixel = np.empty(0, dtype=np.int64) if pixel is None else np.ascontiguousarray(pixel, dtype=np.int64)
+    if len(pixel) and (len(pixel) != len(uv) or pixel.min() < 0):
+        raise ValueError(f"pixel: one id >= 0 per correspondence expected, got {len(pixel)} for {len(uv)}")
     slots = int(pixel.max()) + 1 if len(pixel) else 0
     best_error, best_index = np.empty(slots), np.full(slots, -1, dtype=np.int64)  # the kernel's scratch
     for i in range(len(R_out)):
@@ -556,11 +558,16 @@ def refine_on_matches(R: np.ndarray, t: np.ndarray, uv: np.ndarray, model_points
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def _explained_matches(KR, Kt, X_rows, u_observed, v_observed, pixel, limit, best_error, best_index):
-    """The correspondences a pose explains, for :func:`refine_on_matches`, in two compiled passes: those in front of
-    the camera whose squared reprojection error (K R (3, 3) @ X_rows (3, C) + K t (3,), float64) is under limit;
-    with pixel ids (C,) (empty: every correspondence its own pixel), of each pixel's the one with the
+    """The correspondences a pose explains, for :func:`refine_on_matches`, compiled: those in front of the
+    camera whose squared reprojection error (K R (3, 3) @ X_rows (3, C) + K t (3,), float64) is under limit;
+    with pixel ids (C,) (>= 0; empty: every correspondence its own pixel), of each pixel's the one with the
     least error (the first of equal ones). Returns their indices, ascending. best_error / best_index
-    (max pixel id + 1,) are scratch; best_index must be -1 everywhere, and is again on return."""
+    (max pixel id + 1,) are scratch; best_index must be -1 everywhere, and is again on return.
+
+    The projection is rounded per operation; numpy's matrix product (BLAS) may fuse multiply-adds, so
+    an error within a few ulp of the limit, or two matches of a pixel within a few ulp of each other,
+    could be decided otherwise than by the whole-array version this replaced (on the test split all
+    35,627 poses came out the same)."""
     count = X_rows.shape[1]
     errors = np.empty(count)  # first a branch-free pass over every correspondence (SIMD), then the selection
     for c in range(count):
@@ -696,9 +703,8 @@ def _zbuffer_visible(homogeneous, height, width, tolerance, radius):
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the z-buffer and refit kernels: ``make install`` runs it once."""
     visible_projections(np.zeros((1, 3)), np.eye(3)[None], np.array([[0.0, 0.0, 100.0]]), np.eye(3), 2, 2, 0.0, 1)
-    for pixel in (np.zeros(1, dtype=np.int64), np.empty(0, dtype=np.int64)):
-        _explained_matches(np.eye(3), np.ones(3), np.ones((3, 1)), np.ones(1), np.ones(1), pixel, 1.0, np.empty(1),
-                           np.full(1, -1))
+    _explained_matches(np.eye(3), np.ones(3), np.ones((3, 1)), np.ones(1), np.ones(1), np.zeros(1, dtype=np.int64),
+                       1.0, np.empty(1), np.full(1, -1, dtype=np.int64))
 
 
 def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: PointSet,

@@ -431,32 +431,38 @@ def test_refinement_refits_a_pose_on_the_matches_it_explains_and_leaves_unsuppor
 
 def test_the_refits_compiled_inlier_pass_picks_what_whole_array_numpy_picks():
     # The reference: the projection and the error as whole-array numpy operations, each pixel's best
-    # inlier by a stable lexsort (the first of equal errors). Same inliers, index for index.
+    # inlier by a stable lexsort (the first of equal errors). Same inliers, index for index, on data
+    # with exact ties among a pixel's inliers and points behind the camera.
     from methods.corr2distrib.inference import _explained_matches
 
     rng = np.random.default_rng(5)
     K = np.array([[200.0, 0.0, 48.0], [0.0, 200.0, 48.0], [0.0, 0.0, 1.0]])
     KR = K @ rotation_vector_to_matrix(np.array([[0.3, 0.1, -0.2]]))[0]
+    Kt = K @ np.array([2.0, -1.0, 300.0])
     count = 5000
     X_rows = rng.uniform(-30, 30, (3, count))
     X_rows[:, :50] *= 40.0  # some points behind the camera
-    Kt = K @ np.array([2.0, -1.0, 300.0])
-    homogeneous = KR @ X_rows + Kt[:, None]
-    uv_true = homogeneous[:2] / homogeneous[2]
-    u, v = (uv_true + rng.normal(0.0, 3.0, uv_true.shape)).copy()
-    u[100:110], v[100:110] = u[90], v[90]  # exact ties within a pixel
-    X_rows[:, 100:110] = X_rows[:, 90:91]
     pixel = np.sort(rng.integers(0, 900, count))
+    clean = KR @ X_rows + Kt[:, None]
+    u, v = (clean[:2] / clean[2] + rng.normal(0.0, 3.0, (2, count))).copy()
+    # Pixel 90's matches 90..109: its best inlier (90, reprojected exactly) copied to 100..109, so
+    # eleven matches of one pixel tie on the least error.
     pixel[90:110] = pixel[90]
+    u[90], v[90] = clean[0, 90] / clean[2, 90], clean[1, 90] / clean[2, 90]
+    X_rows[:, 100:110], u[100:110], v[100:110] = X_rows[:, 90:91], u[90], v[90]
     limit = 16.0
+    homogeneous = KR @ X_rows + Kt[:, None]
     depth = homogeneous[2]
     with np.errstate(divide="ignore", invalid="ignore"):
         inverse_depth = 1.0 / depth
         error = (homogeneous[0] * inverse_depth - u) ** 2 + (homogeneous[1] * inverse_depth - v) ** 2
     inliers = np.flatnonzero((depth > 0) & (error < limit))
     assert 0 < len(inliers) < count and np.any(depth <= 0)
+    tied = inliers[pixel[inliers] == pixel[90]]
+    assert np.sum(error[tied] == error[tied].min()) == 11  # the ties the kernel must break as lexsort does
     order = inliers[np.lexsort((error[inliers], pixel[inliers]))]
     expected = np.sort(order[np.concatenate([[True], pixel[order][1:] != pixel[order][:-1]])])
+    assert 90 in expected and not np.isin(np.arange(100, 110), expected).any()
     best_error, best_index = np.empty(900), np.full(900, -1, dtype=np.int64)
     got = _explained_matches(KR, Kt, X_rows, u, v, pixel, limit, best_error, best_index)
     np.testing.assert_array_equal(got, expected)

@@ -1,4 +1,5 @@
-"""The committed Corr2Distrib weights: each one loads and is named where the Makefile says it is."""
+"""The committed Corr2Distrib weights: each one loads strictly into the networks its config builds, and
+the Makefile's fixed weights paths (the starts of its training stages, the bundled file) are there."""
 
 from __future__ import annotations
 
@@ -7,13 +8,18 @@ from pathlib import Path
 
 import pytest
 
+from methods.corr2distrib.method import DEFAULT_WEIGHTS
 from methods.corr2distrib.model import build_networks, load_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
-WEIGHTS = REPO / "methods" / "corr2distrib" / "weights"
+WEIGHTS = sorted((REPO / "methods" / "corr2distrib" / "weights").glob("*.pt"))
 
 
-@pytest.mark.parametrize("path", sorted(WEIGHTS.glob("*.pt")), ids=lambda p: p.name)
+def test_the_default_weights_are_among_the_committed_ones():
+    assert DEFAULT_WEIGHTS.resolve() in [path.resolve() for path in WEIGHTS]
+
+
+@pytest.mark.parametrize("path", WEIGHTS, ids=lambda p: p.name)
 def test_committed_weights_load_strictly_into_the_networks_their_config_builds(path):
     checkpoint = load_checkpoint(path)
     query, keys = build_networks(checkpoint["config"])
@@ -22,9 +28,11 @@ def test_committed_weights_load_strictly_into_the_networks_their_config_builds(p
     assert path.stat().st_size <= 10 * 1024 * 1024  # the repository's limit for one file
 
 
-def test_every_weights_file_the_makefile_names_is_committed():
+def test_the_weights_the_makefile_fixes_are_in_the_repository():
+    # `NAME := path.pt`: the training stages' committed starts and the bundled file (a `?=` path is the
+    # user's to choose, and the Makefile may build it).
     makefile = (REPO / "Makefile").read_text()
-    named = set(re.findall(r"methods/corr2distrib/weights/[\w.-]+\.pt", makefile))
-    assert named, "the Makefile names no weights"
-    missing = sorted(name for name in named if not (REPO / name).exists())
+    fixed = re.findall(r"^\w+\s*:=\s*(methods/corr2distrib/weights/[\w.-]+\.pt)\s*$", makefile, flags=re.M)
+    assert len(fixed) >= 4, fixed
+    missing = sorted(name for name in fixed if not (REPO / name).exists())
     assert not missing, f"the Makefile names weights that are not in the repository: {missing}"
