@@ -701,10 +701,13 @@ def _zbuffer_visible(homogeneous, height, width, tolerance, radius):
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the z-buffer and refit kernels: ``make install`` runs it once."""
+    """Compile (or load from numba's cache) the z-buffer, refit and scoring kernels: ``make install`` runs it once."""
     visible_projections(np.zeros((1, 3)), np.eye(3)[None], np.array([[0.0, 0.0, 100.0]]), np.eye(3), 2, 2, 0.0, 1)
     _explained_matches(np.eye(3), np.ones(3), np.ones((3, 1)), np.ones(1), np.ones(1), np.zeros(1, dtype=np.int64),
                        1.0, np.empty(1), np.full(1, -1, dtype=np.int64))
+    one = np.zeros(1, dtype=np.int64)
+    _score_sums(one, one, one, 1, np.ones((1, 2), np.float32), np.ones((1, 2), np.float32), one,
+                np.zeros(1, np.float32), np.zeros(1, np.float32), True, np.float32(0.0), np.ones(1, np.float32))
 
 
 def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: PointSet,
@@ -729,11 +732,16 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
     row_of_pixel = np.full(height * width, -1, dtype=np.int64)
     row_of_pixel[matches.mask_pixel] = np.arange(len(matches.mask_pixel))
     descriptors = stage1.descriptors.reshape(height * width, -1).astype(np.float32)  # float16 in the cache
+    keys = np.ascontiguousarray(points.keys, dtype=np.float32)
+    match_normaliser = np.ascontiguousarray(matches.log_normaliser, dtype=np.float32)
     if params.score_mask == "amodal" and stage1.amodal is None:
         raise ValueError("score_mask='amodal' needs the stage-1 amodal mask")
-    mask = (stage1.amodal if params.score_mask == "amodal" else stage1.mask).reshape(-1)
+    mask = np.ascontiguousarray((stage1.amodal if params.score_mask == "amodal" else stage1.mask).reshape(-1),
+                                dtype=np.float32)
     if outside_normaliser is None:
         outside_normaliser = np.full(height * width, np.nan, dtype=np.float32)  # filled on demand
+    outside = bool(params.score_descriptors_outside_mask)
+    needed = np.zeros(height * width, dtype=bool) if outside else None
     focal = 0.5 * (stage1.K[0, 0] + stage1.K[1, 1])
     poses = len(R)
     gamma_desc = np.full(poses, -np.inf)
@@ -744,25 +752,51 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
         tolerance = params.zbuffer_tolerance_px * t[start:stop, 2] / focal
         pose, point, pixel = visible_projections(points.points, R[start:stop], t[start:stop], stage1.K,
                                                  height, width, tolerance, params.zbuffer_splat_radius)
-        row = row_of_pixel[pixel]
-        known = row >= 0
-        log_likelihood = np.full(len(pixel), -np.log(count), dtype=np.float32)
-        logit = np.einsum("ve,ve->v", descriptors[pixel[known]], points.keys[point[known]])
-        log_likelihood[known] = logit - matches.log_normaliser[row[known]]
-        if params.score_descriptors_outside_mask and not known.all():
-            other_pixel, other_point = pixel[~known], point[~known]
-            missing = np.unique(other_pixel[np.isnan(outside_normaliser[other_pixel])])
+        if outside:  # the softmax normalisers of the outside pixels seen here and not known yet
+            needed[:] = False
+            needed[pixel] = True
+            needed &= row_of_pixel < 0
+            needed &= np.isnan(outside_normaliser)
+            missing = np.flatnonzero(needed)
             if len(missing):
-                outside_normaliser[missing] = log_normaliser(descriptors[missing], points.keys, params.chunk_pixels)
-            logit = np.einsum("ve,ve->v", descriptors[other_pixel], points.keys[other_point])
-            log_likelihood[~known] = logit - outside_normaliser[other_pixel]
-        visible = np.bincount(pose, minlength=stop - start)
+                outside_normaliser[missing] = log_normaliser(descriptors[missing], keys, params.chunk_pixels)
+        visible, desc_sum, mask_sum = _score_sums(pose, point, pixel, stop - start, descriptors, keys, row_of_pixel,
+                                                  match_normaliser, outside_normaliser, outside,
+                                                  np.float32(-np.log(count)), mask)
         seen = visible > 0
-        desc_sum = np.bincount(pose, weights=log_likelihood, minlength=stop - start)
-        mask_sum = np.bincount(pose, weights=mask[pixel], minlength=stop - start)
         gamma_desc[start:stop][seen] = desc_sum[seen] / visible[seen] / np.log(count) + 1.0
         gamma_mask[start:stop][seen] = mask_sum[seen] / visible[seen]
     return gamma_desc, gamma_mask
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _score_sums(pose, point, pixel, poses, descriptors, keys, row_of_pixel, match_normaliser, outside_normaliser,
+                outside, uniform, mask):
+    """Per pose of :func:`score_poses`' chunk, compiled: the number of visible points, the sum of their
+    log p(X | pixel) (float64 sums of float32 terms, in the order of the points) and of the mask at their
+    pixels. pose, point, pixel (V,): :func:`visible_projections`; descriptors (H * W, E) and keys (N, E)
+    float32; row_of_pixel (H * W,): the pixel's row in match_normaliser (stage 2's normalisers), -1
+    outside the mask; there log p uses outside_normaliser (H * W,) when ``outside``, else it is
+    ``uniform`` (-log N). The logit is summed in float32 in the order of the descriptor's entries
+    (numpy's einsum, which this replaced, may pair them otherwise: a few ulp)."""
+    visible = np.zeros(poses, dtype=np.int64)
+    desc_sum = np.zeros(poses)
+    mask_sum = np.zeros(poses)
+    size = descriptors.shape[1]
+    for v in range(pixel.shape[0]):
+        p, n, x = pose[v], point[v], pixel[v]
+        row = row_of_pixel[x]
+        if row >= 0 or outside:
+            logit = np.float32(0.0)
+            for e in range(size):
+                logit += descriptors[x, e] * keys[n, e]
+            term = logit - (match_normaliser[row] if row >= 0 else outside_normaliser[x])
+        else:
+            term = uniform
+        visible[p] += 1
+        desc_sum[p] += np.float64(term)
+        mask_sum[p] += np.float64(mask[x])
+    return visible, desc_sum, mask_sum
 
 
 def score_filter(scores: np.ndarray, tau_score: float) -> np.ndarray:

@@ -490,7 +490,7 @@ def train(dataset: BopDataset, out_dir, config: TrainConfig, crops_dir=None, pro
         step += 1
         bar.update(1)
         if step % 10 == 0:
-            extra = ({"key_turn": f"{math.degrees(float(terms['frame_smooth'])):.1f}°"}
+            extra = ({"key_turn": f"{math.degrees(float(terms['frame_smooth'].detach())):.1f}°"}
                      if "frame_smooth" in terms else {})
             bar.set_postfix(loss=f"{history[-1][1]:.3f}", nce=f"{history[-1][3]:.3f}",
                             frame=f"{math.degrees(history[-1][4]):.1f}°", **extra)

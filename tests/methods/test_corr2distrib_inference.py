@@ -13,8 +13,10 @@ from methods.corr2distrib.inference import (
     Stage1Output,
     density_filter,
     dense_groups,
+    find_correspondences,
     homogeneous_pixels,
     infer,
+    log_normaliser,
     rotation_hypotheses,
     score_filter,
     score_poses,
@@ -549,3 +551,65 @@ def test_zbuffer_drops_what_float32_rounding_puts_outside_a_one_pixel_crop():
     point = np.array([[0.0, 0.49999997, 1.0], [0.2, 0.1, 1.0]])
     pose, index, pixel = visible_projections(point, np.eye(3)[None], np.zeros((1, 3)), np.eye(3), 1, 3)
     assert list(index) == [1] and list(pixel) == [0]
+
+
+def _numpy_scores(R, t, stage1, points, params):
+    """score_poses as whole arrays (what the compiled sums replaced): z-buffer, gathers, einsum, bincount."""
+    height, width = stage1.height, stage1.width
+    count = len(points)
+    matches = find_correspondences(stage1, points, params)
+    descriptors = stage1.descriptors.reshape(height * width, -1).astype(np.float32)
+    normaliser = np.full(height * width, -np.log(count), dtype=np.float32)  # a uniform term: log p = -log N
+    uniform = np.ones(height * width, dtype=bool)
+    if params.score_descriptors_outside_mask:
+        normaliser[:] = log_normaliser(descriptors, points.keys)
+        uniform[:] = False
+    normaliser[matches.mask_pixel] = matches.log_normaliser
+    uniform[matches.mask_pixel] = False
+    mask = (stage1.amodal if params.score_mask == "amodal" else stage1.mask).reshape(-1)
+    focal = 0.5 * (stage1.K[0, 0] + stage1.K[1, 1])
+    tolerance = params.zbuffer_tolerance_px * t[:, 2] / focal
+    pose, point, pixel = visible_projections(points.points, R, t, stage1.K, height, width, tolerance,
+                                             params.zbuffer_splat_radius)
+    logit = np.einsum("ve,ve->v", descriptors[pixel], points.keys[point])
+    log_likelihood = np.where(uniform[pixel], -np.log(count), logit - normaliser[pixel]).astype(np.float32)
+    visible = np.bincount(pose, minlength=len(R))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gamma_desc = np.bincount(pose, weights=log_likelihood, minlength=len(R)) / visible / np.log(count) + 1.0
+        gamma_mask = np.bincount(pose, weights=mask[pixel], minlength=len(R)) / visible
+    return np.where(visible > 0, gamma_desc, -np.inf), np.where(visible > 0, gamma_mask, -np.inf)
+
+
+@pytest.mark.parametrize("outside", [True, False])
+def test_compiled_scores_equal_the_whole_array_scores(asymmetric_crop, outside):
+    """Poses near the truth and far from it (many points outside the mask, some poses seeing nothing), in
+    chunks of a few poses, the outside normalisers kept between calls: the same γ_desc and γ_mask as the
+    whole-array computation, to float32 rounding (the logit's 12 terms may be summed in another order)."""
+    points, stage1 = asymmetric_crop
+    rng = np.random.default_rng(11)
+    near = rotation_vector_to_matrix(rng.normal(size=(20, 3)) * 0.2) @ R_GT
+    R = np.concatenate([near, random_rotations(20, rng)])
+    t = T_GT + rng.normal(size=(40, 3)) * [15.0, 15.0, 40.0]
+    t[-3:, 2] = -50.0  # behind the camera: nothing visible
+    amodal = np.clip(stage1.mask + 0.25 * rng.random(stage1.mask.shape).astype(np.float32), 0.0, 1.0)
+    stage1 = Stage1Output(stage1.mask, stage1.descriptors, stage1.frames, stage1.K, amodal)
+    for score_mask in ("visible", "amodal"):
+        params = InferenceParams(score_descriptors_outside_mask=outside, score_mask=score_mask,
+                                 chunk_elements=7 * len(points))
+        want = _numpy_scores(R, t, stage1, points, params)
+        matches = find_correspondences(stage1, points, params)
+        cache = np.full(stage1.height * stage1.width, np.nan, dtype=np.float32)
+        first = score_poses(R[:25], t[:25], stage1, points, params, matches, cache)
+        second = score_poses(R[25:], t[25:], stage1, points, params, matches, cache)  # reuses the cache
+        for got, expected in zip((np.concatenate([first[0], second[0]]), np.concatenate([first[1], second[1]])),
+                                 want):
+            assert np.array_equal(np.isinf(got), np.isinf(expected)) and np.isinf(got[-3:]).all()
+            finite = np.isfinite(expected)
+            np.testing.assert_allclose(got[finite], expected[finite], rtol=1e-6, atol=1e-7)
+        if outside:
+            known = np.flatnonzero(np.isfinite(cache))
+            assert len(known) > 0
+            descriptors = stage1.descriptors.reshape(-1, stage1.descriptors.shape[-1])[known]
+            np.testing.assert_array_equal(cache[known], log_normaliser(descriptors, points.keys))
+        else:
+            assert np.isnan(cache).all()
