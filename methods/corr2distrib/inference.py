@@ -733,6 +733,10 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
     row_of_pixel[matches.mask_pixel] = np.arange(len(matches.mask_pixel))
     descriptors = stage1.descriptors.reshape(height * width, -1).astype(np.float32)  # float16 in the cache
     keys = np.ascontiguousarray(points.keys, dtype=np.float32)
+    if descriptors.shape[1] != keys.shape[1]:  # the compiled sums read both without bounds checks
+        raise ValueError(f"descriptor size {descriptors.shape[1]} does not match the key size {keys.shape[1]}")
+    if len(matches.log_normaliser) != len(matches.mask_pixel):
+        raise ValueError(f"{len(matches.log_normaliser)} normalisers for {len(matches.mask_pixel)} mask pixels")
     match_normaliser = np.ascontiguousarray(matches.log_normaliser, dtype=np.float32)
     if params.score_mask == "amodal" and stage1.amodal is None:
         raise ValueError("score_mask='amodal' needs the stage-1 amodal mask")
