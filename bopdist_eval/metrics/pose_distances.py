@@ -223,7 +223,12 @@ class VertexProjections:
         self.used = 0
 
     def ensure(self, indices: np.ndarray) -> None:
-        """Project the poses ``indices`` (int64, repeats allowed) that are not projected yet."""
+        """Project the poses ``indices`` (int64, repeats allowed) that are not projected yet.
+
+        IndexError for an index outside [0, pose count): the compiled kernel reads without bounds checks."""
+        indices = np.ascontiguousarray(indices, dtype=np.int64)
+        if len(indices) and (indices.min() < 0 or indices.max() >= len(self.slot)):
+            raise IndexError(f"pose indices {indices.min()}..{indices.max()} outside 0..{len(self.slot) - 1}")
         self.used += _kernels().project_poses(self._R, self._t, self.K, indices, self.slot, self.used,
                                               self.vertices_T, self.starts, self.vertex_scale, _FLOAT32_LIMIT,
                                               self.pixels, self.depths, self.box_low, self.box_high,

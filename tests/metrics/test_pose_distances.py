@@ -169,6 +169,20 @@ def test_projective_bounds_sandwich_the_mpd_over_all_points(level, spread, depth
         assert np.all(upper <= exact * slack + 0.5)
 
 
+def test_vertex_projections_refuse_pose_indices_outside_the_set():
+    # The compiled projection reads without bounds checks: an index past the set must not reach it.
+    rng = np.random.default_rng(9)
+    geometry = ModelGeometry.from_points(rng.normal(size=(200, 3)) * 30.0, diameter=150.0)
+    poses = random_poses(rng, 4, spread=2.0, center=(0.0, 0.0, 800.0))
+    projections = VertexProjections(poses, geometry.hull, np.zeros(1, dtype=np.int64), K)
+    for bad in ([4], [0, -1], [2, 7]):
+        with pytest.raises(IndexError, match="outside 0..3"):
+            projections.ensure(np.array(bad))
+    assert projections.used == 0
+    projections.ensure(np.array([3, 0, 3]))
+    assert projections.used == 2 and sorted(projections.slot[[0, 3]]) == [0, 1]
+
+
 def test_projective_bounds_are_infinite_behind_the_camera():
     rng = np.random.default_rng(8)
     geometry = ModelGeometry.from_points(rng.normal(size=(500, 3)) * 30.0, diameter=150.0)
