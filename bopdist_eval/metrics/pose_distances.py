@@ -226,6 +226,8 @@ class VertexProjections:
         """Project the poses ``indices`` (int64, repeats allowed) that are not projected yet.
 
         IndexError for an index outside [0, pose count): the compiled kernel reads without bounds checks."""
+        if np.asarray(indices).dtype.kind not in "iu":
+            raise TypeError(f"pose indices must be integers, not {np.asarray(indices).dtype}")
         indices = np.ascontiguousarray(indices, dtype=np.int64)
         if len(indices) and (indices.min() < 0 or indices.max() >= len(self.slot)):
             raise IndexError(f"pose indices {indices.min()}..{indices.max()} outside 0..{len(self.slot) - 1}")
@@ -250,6 +252,10 @@ def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjecti
     rounding error bounds of :class:`VertexProjections`.
     """
     rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    if rows.shape != cols.shape or rows.ndim != 1:  # the compiled bounds read both without bounds checks
+        raise ValueError(f"rows {rows.shape} and cols {cols.shape} must be 1-D of one length")
+    if proj_a.size != proj_b.size or len(proj_a.starts) != len(proj_b.starts):
+        raise ValueError("the two projections must be of the same vertices and clusters")
     proj_a.ensure(rows)
     proj_b.ensure(cols)
     usable = bool(np.array_equal(proj_a.K[2], [0.0, 0.0, 1.0]))

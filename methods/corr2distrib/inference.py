@@ -744,6 +744,10 @@ def score_poses(R: np.ndarray, t: np.ndarray, stage1: Stage1Output, points: Poin
                                 dtype=np.float32)
     if outside_normaliser is None:
         outside_normaliser = np.full(height * width, np.nan, dtype=np.float32)  # filled on demand
+    elif (not isinstance(outside_normaliser, np.ndarray) or outside_normaliser.shape != (height * width,)
+          or outside_normaliser.dtype != np.float32):  # the compiled sums read it without bounds checks
+        raise ValueError(f"outside_normaliser must be a ({height * width},) float32 array, not "
+                         f"{getattr(outside_normaliser, 'shape', '?')} {getattr(outside_normaliser, 'dtype', '?')}")
     outside = bool(params.score_descriptors_outside_mask)
     needed = np.zeros(height * width, dtype=bool) if outside else None
     focal = 0.5 * (stage1.K[0, 0] + stage1.K[1, 1])

@@ -587,12 +587,18 @@ def test_compiled_scores_equal_the_whole_array_scores(asymmetric_crop, outside):
     whole-array computation, to float32 rounding (the logit's 12 terms may be summed in another order)."""
     points, stage1 = asymmetric_crop
     rng = np.random.default_rng(11)
+    # Descriptors outside the mask that are not zero (a zero descriptor's log p is the uniform value, so it
+    # could not tell the outside pixels' terms from the uniform ones): random keys plus noise.
+    descriptors = stage1.descriptors.reshape(-1, stage1.descriptors.shape[-1]).copy()
+    background = np.flatnonzero(stage1.mask.reshape(-1) == 0)
+    descriptors[background] = (points.keys[rng.integers(0, len(points), len(background))]
+                               + 0.3 * rng.normal(size=(len(background), descriptors.shape[1])))
     near = rotation_vector_to_matrix(rng.normal(size=(20, 3)) * 0.2) @ R_GT
     R = np.concatenate([near, random_rotations(20, rng)])
     t = T_GT + rng.normal(size=(40, 3)) * [15.0, 15.0, 40.0]
     t[-3:, 2] = -50.0  # behind the camera: nothing visible
     amodal = np.clip(stage1.mask + 0.25 * rng.random(stage1.mask.shape).astype(np.float32), 0.0, 1.0)
-    stage1 = Stage1Output(stage1.mask, stage1.descriptors, stage1.frames, stage1.K, amodal)
+    stage1 = Stage1Output(stage1.mask, descriptors.reshape(stage1.descriptors.shape), stage1.frames, stage1.K, amodal)
     for score_mask in ("visible", "amodal"):
         params = InferenceParams(score_descriptors_outside_mask=outside, score_mask=score_mask,
                                  chunk_elements=7 * len(points))
@@ -609,7 +615,12 @@ def test_compiled_scores_equal_the_whole_array_scores(asymmetric_crop, outside):
         if outside:
             known = np.flatnonzero(np.isfinite(cache))
             assert len(known) > 0
-            descriptors = stage1.descriptors.reshape(-1, stage1.descriptors.shape[-1])[known]
-            np.testing.assert_array_equal(cache[known], log_normaliser(descriptors, points.keys))
+            assert np.isin(known, background).all()
+            # Filled in batches of the pixels each chunk reaches: another matrix-product blocking than one
+            # call over them all, so equal to float32 rounding.
+            np.testing.assert_allclose(cache[known], log_normaliser(descriptors[known], points.keys), rtol=1e-6)
         else:
             assert np.isnan(cache).all()
+    for bad in (np.full(1, np.nan, np.float32), np.full(stage1.height * stage1.width, np.nan)):  # size, float64
+        with pytest.raises(ValueError, match="outside_normaliser"):
+            score_poses(R[:2], t[:2], stage1, points, params, matches, bad)

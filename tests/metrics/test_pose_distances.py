@@ -178,9 +178,17 @@ def test_vertex_projections_refuse_pose_indices_outside_the_set():
     for bad in ([4], [0, -1], [2, 7]):
         with pytest.raises(IndexError, match="outside 0..3"):
             projections.ensure(np.array(bad))
+    with pytest.raises(TypeError, match="integers"):
+        projections.ensure(np.array([True, False, True, False]))  # a mask is not a list of poses
     assert projections.used == 0
     projections.ensure(np.array([3, 0, 3]))
     assert projections.used == 2 and sorted(projections.slot[[0, 3]]) == [0, 1]
+    # Pairs of two lengths, or projections of other vertices, are refused before the compiled bounds.
+    other = VertexProjections(poses, geometry.hull[:-1], np.zeros(1, dtype=np.int64), K)
+    with pytest.raises(ValueError, match="one length"):
+        projective_distance_bounds(projections, projections, [0, 1], [0])
+    with pytest.raises(ValueError, match="same vertices"):
+        projective_distance_bounds(projections, other, [0], [0])
 
 
 def test_projective_bounds_are_infinite_behind_the_camera():
