@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-synth train-cpu64 train-tless eval-tless sensitivity clean
+.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-synth train-synth-s5 train-cpu64 train-tless eval-tless sensitivity clean
 
 install: system-packages $(VENV)/.installed
 
@@ -119,9 +119,11 @@ ablation: data-test
 # with a schedule of their own (lr 3e-3, another seed, 2 threads: about an hour and a half), then 4,000 steps
 # with the smoothness term on the keys' local frames (frame_smooth_weight; lr 2e-3, seed 2, one thread: about
 # 70 min; those 18,000 steps are committed as SYNTH_STEP18000, the weights bundled until 2026-12-25), then
-# `make train-synth`'s stage from them. Resumable: rerun to continue; a finished stage is skipped.
+# `make train-synth`'s stage from them (26,000 steps, committed as SYNTH_STEP26000, bundled until 2026-12-25 too),
+# then `make train-synth-s5`'s. Resumable: rerun to continue; a finished stage is skipped.
 TRAIN_RUN := results/train/corr2distrib_synth_cpu
 SYNTH_STEP18000 := methods/corr2distrib/weights/synth-cpu-step18000.pt
+SYNTH_STEP26000 := methods/corr2distrib/weights/synth-cpu-step26000.pt
 SYNTH_WEIGHTS := methods/corr2distrib/weights/synth-cpu.pt
 train: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 --out $(TRAIN_RUN)
@@ -132,20 +134,32 @@ train: data
 		--param init=$(TRAIN_RUN)_cont/model.pt --param steps=4000 --param lr=2e-3 --param seed=2 --param threads=1 \
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --out $(TRAIN_RUN)_smooth
 	$(MAKE) train-synth SYNTH_START=$(TRAIN_RUN)_smooth/model.pt SYNTH_RUN=$(TRAIN_RUN)_smooth_fw3
+	$(MAKE) train-synth-s5 SYNTH_S5_START=$(TRAIN_RUN)_smooth_fw3/model.pt SYNTH_S5_RUN=$(TRAIN_RUN)_smooth_fw3_s5
 
-# The last stage of the bundled weights, from the committed 18,000 steps (SYNTH_START; `make train` passes its
+# The fourth stage of the bundled weights, from the committed 18,000 steps (SYNTH_START; `make train` passes its
 # own stage 3, the same recipe, and a run folder of its own, SYNTH_RUN: a run folder resumes only from the
 # start it began with): 8,000 steps with a schedule of their own (lr 2e-3 cosine to 0, seed 3), fresh
 # InfoNCE negatives at every step (negative_pool=0; the stages before drew them from a fixed pool), the frame
 # loss at 3x its weight (frame_weight=3: the A/B in docs/corr2distrib.md), the smoothness term throughout.
-# 65 min on one core (3,885 s; the other core partly busy). Installs its model.pt as the bundled weights.
+# 65 min on one core (3,885 s; the other core partly busy). Its model.pt is SYNTH_STEP26000 (bundled until 2026-12-25).
 SYNTH_START ?= $(SYNTH_STEP18000)
 SYNTH_RUN ?= $(TRAIN_RUN)_fw3
 train-synth: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
 		--param init=$(SYNTH_START) --param steps=8000 --param lr=2e-3 --param seed=3 --param threads=1 \
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
-		--out $(SYNTH_RUN) --install $(SYNTH_WEIGHTS)
+		--out $(SYNTH_RUN)
+
+# The last stage of the bundled weights, from the committed 26,000 steps (SYNTH_S5_START; `make train` passes its own):
+# the same recipe again with a schedule of its own, lr 1e-3 cosine to 0, seed 4 (new batches and crops), the frame loss at 3x.
+# 3,955 s on one core (0.49 s per step, the other core training too). Installs its model.pt as the bundled weights.
+SYNTH_S5_START ?= $(SYNTH_STEP26000)
+SYNTH_S5_RUN ?= $(TRAIN_RUN)_s5
+train-synth-s5: data
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
+		--param init=$(SYNTH_S5_START) --param steps=8000 --param lr=1e-3 --param seed=4 --param threads=1 \
+		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
+		--out $(SYNTH_S5_RUN) --install $(SYNTH_WEIGHTS)
 
 # The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %), the run meant to replace
 # the bundled weights: 16,000 steps in all. Its first 9,000 steps were trained in one sitting (`--preset cpu`, a
