@@ -226,15 +226,35 @@ class VertexProjections:
         """Project the poses ``indices`` (int64, repeats allowed) that are not projected yet.
 
         IndexError for an index outside [0, pose count): the compiled kernel reads without bounds checks."""
-        if np.asarray(indices).dtype.kind not in "iu":
-            raise TypeError(f"pose indices must be integers, not {np.asarray(indices).dtype}")
-        indices = np.ascontiguousarray(indices, dtype=np.int64)
+        indices = _pose_indices(indices, "pose indices")
         if len(indices) and (indices.min() < 0 or indices.max() >= len(self.slot)):
             raise IndexError(f"pose indices {indices.min()}..{indices.max()} outside 0..{len(self.slot) - 1}")
         self.used += _kernels().project_poses(self._R, self._t, self.K, indices, self.slot, self.used,
                                               self.vertices_T, self.starts, self.vertex_scale, _FLOAT32_LIMIT,
                                               self.pixels, self.depths, self.box_low, self.box_high,
                                               self.pixel_error, self.depth_error)
+
+
+def _pose_indices(indices, name: str) -> np.ndarray:
+    """``indices`` as a 1-D C-contiguous int64 array; TypeError unless they are integers (a boolean
+    mask or floats would be read as other poses). An empty sequence is no poses."""
+    array = np.asarray(indices)
+    if array.size == 0:
+        return np.empty(0, dtype=np.int64)
+    if array.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, not of shape {array.shape}")
+    if array.dtype.kind not in "iu":
+        raise TypeError(f"{name} must be integers, not {array.dtype}")
+    return np.ascontiguousarray(array, dtype=np.int64)
+
+
+def _same_geometry(proj_a: VertexProjections, proj_b: VertexProjections) -> bool:
+    """Whether two projections are of the same vertices, clusters and camera (the compiled bounds
+    pair vertex i of one with vertex i of the other and read the clusters of the first)."""
+    if proj_a.size != proj_b.size or len(proj_a.starts) != len(proj_b.starts):
+        return False
+    vertices = proj_a.vertices_T is proj_b.vertices_T or np.array_equal(proj_a.vertices_T, proj_b.vertices_T)
+    return bool(vertices and np.array_equal(proj_a.starts, proj_b.starts) and np.array_equal(proj_a.K, proj_b.K))
 
 
 def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjections, rows, cols):
@@ -251,11 +271,11 @@ def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjecti
     last row (0, 0, 1). The float32 evaluation is made safe by widening both bounds with the
     rounding error bounds of :class:`VertexProjections`.
     """
-    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    rows, cols = _pose_indices(rows, "rows"), _pose_indices(cols, "cols")
     if rows.shape != cols.shape or rows.ndim != 1:  # the compiled bounds read both without bounds checks
         raise ValueError(f"rows {rows.shape} and cols {cols.shape} must be 1-D of one length")
-    if proj_a.size != proj_b.size or len(proj_a.starts) != len(proj_b.starts):
-        raise ValueError("the two projections must be of the same vertices and clusters")
+    if not _same_geometry(proj_a, proj_b):
+        raise ValueError("the two projections must be of the same vertices, clusters and camera")
     proj_a.ensure(rows)
     proj_b.ensure(cols)
     usable = bool(np.array_equal(proj_a.K[2], [0.0, 0.0, 1.0]))

@@ -139,8 +139,9 @@ class InferenceParams:
     k (k): HEALPix SO(3) grid level, 72 * 8^k cells (k = 4: 294,912 cells, at most 5.0° from a
         rotation to its cell centre; k = 2: 4,608 cells). Default 2, not the paper's 4: a cell must be
         about as wide as the local frames' scatter for a mode to gather in it, and the bundled
-        network's frames scatter by ~23° per pixel; k = 2 was the best level on the validation
-        split (docs/corr2distrib.md). A network with frames good to a few degrees wants k = 4.
+        network's frames scatter by ~14° per pixel (~24° for the 18,000-step network it was first
+        chosen with); k = 2 was the best level on the validation split for the 18,000- and the
+        26,000-step networks (docs/corr2distrib.md). A network with frames good to a few degrees wants k = 4.
     tau_corr (τ_corr): keep X with p(X|x) >= tau_corr * max_Y p(Y|x).
     tau_dens (τ_dens): keep hypotheses whose cell holds MORE than tau_dens hypotheses.
     tau_score (τ_score): keep poses with γ >= tau_score * max γ.

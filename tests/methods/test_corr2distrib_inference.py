@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -624,3 +626,11 @@ def test_compiled_scores_equal_the_whole_array_scores(asymmetric_crop, outside):
     for bad in (np.full(1, np.nan, np.float32), np.full(stage1.height * stage1.width, np.nan)):  # size, float64
         with pytest.raises(ValueError, match="outside_normaliser"):
             score_poses(R[:2], t[:2], stage1, points, params, matches, bad)
+    # The compiled sums read descriptors, keys and normalisers without bounds checks: sizes that do not
+    # fit are refused before them.
+    short_keys = dataclasses.replace(points, keys=points.keys[:, :-1])
+    with pytest.raises(ValueError, match="does not match the key size"):
+        score_poses(R[:2], t[:2], stage1, short_keys, params, matches)
+    fewer = dataclasses.replace(matches, log_normaliser=matches.log_normaliser[:-1])
+    with pytest.raises(ValueError, match="normalisers for"):
+        score_poses(R[:2], t[:2], stage1, points, params, fewer)

@@ -183,12 +183,32 @@ def test_vertex_projections_refuse_pose_indices_outside_the_set():
     assert projections.used == 0
     projections.ensure(np.array([3, 0, 3]))
     assert projections.used == 2 and sorted(projections.slot[[0, 3]]) == [0, 1]
-    # Pairs of two lengths, or projections of other vertices, are refused before the compiled bounds.
-    other = VertexProjections(poses, geometry.hull[:-1], np.zeros(1, dtype=np.int64), K)
+    projections.ensure([])  # no poses: nothing to do
+    assert projections.used == 2
+    with pytest.raises(ValueError, match="1-D"):
+        projections.ensure(np.array([[0, 1]]))
+    # Pairs of two lengths, masks or fractions as pose indices, or projections of other vertices,
+    # clusters or cameras are refused before the compiled bounds.
     with pytest.raises(ValueError, match="one length"):
         projective_distance_bounds(projections, projections, [0, 1], [0])
-    with pytest.raises(ValueError, match="same vertices"):
-        projective_distance_bounds(projections, other, [0], [0])
+    with pytest.raises(TypeError, match="rows must be integers"):
+        projective_distance_bounds(projections, projections, np.array([True, False]), [0, 1])
+    with pytest.raises(TypeError, match="cols must be integers"):
+        projective_distance_bounds(projections, projections, [0], [0.9])
+    hull = geometry.hull
+    split = np.array([0, len(hull) // 2], dtype=np.int64)
+    others = {"fewer vertices": VertexProjections(poses, hull[:-1], np.zeros(1, dtype=np.int64), K),
+              "the vertices reversed": VertexProjections(poses, hull[::-1].copy(), np.zeros(1, dtype=np.int64), K),
+              "other clusters": VertexProjections(poses, hull, split, K),
+              "another camera": VertexProjections(poses, hull, np.zeros(1, dtype=np.int64), K * [[1.1], [1.0], [1.0]])}
+    for other in others.values():
+        with pytest.raises(ValueError, match="same vertices, clusters and camera"):
+            projective_distance_bounds(projections, other, [0], [0])
+    # An equal copy of the vertices is the same geometry: a pose against itself is 0 px apart (the
+    # upper bound only widened by its float32 rounding allowance; the reversed vertices give ~200 px).
+    copy = VertexProjections(poses, hull.copy(), np.zeros(1, dtype=np.int64), K)
+    lower, upper = projective_distance_bounds(projections, copy, [0, 2], [0, 2])
+    assert np.all(lower == 0.0) and np.all(upper < 0.05)
 
 
 def test_projective_bounds_are_infinite_behind_the_camera():
