@@ -23,6 +23,11 @@ outside any training run's), with the network in eval mode:
   points (chance is ln(1 + negatives)). The pool is the one of the checkpoint's own seed: for a run of
   several stages, its last stage's.
 
+``--prepare-from DATASET`` first cuts ``--crops`` from DATASET's train_pbr split (unless they are
+cut already), so that a checkpoint is measured on renders it never saw: the held-out set of
+docs/corr2distrib.md from 2026-12-25 on is ``bopdist synth --name synth-heldout --seed 7 --splits
+train_pbr --out data/bop`` (5,000 renders) with ``--prepare-from synth-heldout --batches 16``.
+
 These are the numbers behind "the masks are learned, the descriptors are not" and tell recipes
 apart long before a full evaluation would. Last line: ``BENCH stage1 iou=.. match_median_mm=..
 match_within_10pct=.. frame_median_deg=.. frame_scatter_deg=.. key_turn_5mm_deg=.. nce_fresh=..
@@ -52,7 +57,7 @@ sys.path.insert(0, str(REPO))
 from bopdist_eval.data.datasets import BopDataset  # noqa: E402
 from bopdist_eval.gt import models_info_with_found_symmetries  # noqa: E402
 from bopdist_eval.geometry.symmetries import symmetry_transforms  # noqa: E402
-from methods.corr2distrib.data import load_crops  # noqa: E402
+from methods.corr2distrib.data import CropParams, load_crops, prepare_crops  # noqa: E402
 from methods.corr2distrib.model import build_networks, load_checkpoint  # noqa: E402
 from methods.corr2distrib.networks import frames_from_output  # noqa: E402
 from methods.corr2distrib.train import (TrainConfig, draw_negatives, geodesic_angle, losses,  # noqa: E402
@@ -85,6 +90,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("weights", help="a checkpoint (model.pt or last.pt)")
     parser.add_argument("--crops", required=True, help="prepared crops (the training's --crops or OUT/crops)")
+    parser.add_argument("--prepare-from", default=None, metavar="DATASET",
+                        help="first prepare --crops from DATASET's train_pbr split (in --bop-path) at the checkpoint's "
+                             "crop size and padding, crop seed --prepare-seed, unless they are prepared already: "
+                             "crops of held-out renders, e.g. `bopdist synth --name synth-heldout --seed 7 "
+                             "--splits train_pbr --out data/bop`")
+    parser.add_argument("--prepare-seed", type=int, default=7)
     parser.add_argument("--bop-path", default=str(REPO / "data" / "bop"))
     parser.add_argument("--dataset", default=None, help="default: the checkpoint's")
     parser.add_argument("--found-symmetries", default=None,
@@ -109,6 +120,9 @@ def main() -> int:
     info = dataset.models_info
     if args.found_symmetries:
         info = models_info_with_found_symmetries(info, args.found_symmetries)
+    if args.prepare_from:
+        prepare_crops(BopDataset(args.bop_path, args.prepare_from, "train_pbr"), args.crops,
+                      CropParams(size=config.crop_size, padding=config.padding, seed=args.prepare_seed))
     crops = load_crops(args.crops)
     surfaces = surface_samples(dataset, full["obj_ids"], count=args.points, seed=12345)
     symmetries = {o: symmetry_transforms(info[o]) for o in full["obj_ids"]}

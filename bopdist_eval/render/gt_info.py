@@ -9,7 +9,8 @@ The definitions are the BOP toolkit's (scripts/calc_gt_info.py, calc_gt_masks.py
   Without a depth image (e.g. the T-LESS slice shipped here), the other GT objects are the only
   occluders: visible = pixels where this instance wins the multi-object z-buffer.
 - ``px_count_all``: silhouette pixels, also those outside the image (counted on a canvas three
-  times the image size, as BOP does); ``px_count_valid``: silhouette pixels in the image with a
+  times the image size, as BOP does; inside the image they are the mask's, so that
+  ``px_count_visib <= px_count_all``); ``px_count_valid``: silhouette pixels in the image with a
   depth measurement (without depth images every pixel counts as measured, so it is the in-image
   silhouette); ``px_count_visib``: visible pixels; ``visib_fract = px_count_visib / px_count_all``
   (0 when the silhouette is empty).
@@ -208,9 +209,15 @@ def image_gt_info(renderer: Renderer, K: np.ndarray, gts: list[GTInstance], vert
             np.equal(instance_map, index, out=masks_visib[index])
             visib_ys, visib_xs = np.nonzero(masks_visib[index])
         if window is not None:
+            # The canvas render gives the silhouette's pixels outside the image; inside it, the image
+            # render's (the two rasters may disagree by a pixel along an edge, and the visible pixels
+            # are a subset of the image render's: px_count_visib <= px_count_all, visib_fract <= 1).
             large = renderer.render_masks(K, [instances[index]], params.near, params.far, window=window)[0]
-            all_ys, all_xs = np.nonzero(large)
-            all_xs, all_ys = all_xs + window.x0, all_ys + window.y0
+            large_ys, large_xs = np.nonzero(large)
+            large_xs, large_ys = large_xs + window.x0, large_ys + window.y0
+            outside = (large_xs < 0) | (large_xs >= width) | (large_ys < 0) | (large_ys >= height)
+            all_xs = np.concatenate([xs, large_xs[outside]])
+            all_ys = np.concatenate([ys, large_ys[outside]])
         else:
             all_xs, all_ys = xs, ys
         px_count_all = int(len(all_xs))

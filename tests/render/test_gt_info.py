@@ -10,6 +10,7 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from bopdist_eval import BopDataset
+from bopdist_eval.data.datasets import GTInstance
 from bopdist_eval.cli import main
 from bopdist_eval.io import DataFileError
 from bopdist_eval.render.camera import PixelWindow, pixel_rays
@@ -259,3 +260,43 @@ def test_gt_info_out_into_another_splits_scenes_needs_overwrite(mini_dataset, tm
     home = tmp_path / "home"
     (home / "depth").mkdir(parents=True)
     assert write_gt_info(mini_dataset, home / "gtinfo", progress=False).scenes_written == [1]
+
+
+def test_truncated_silhouettes_count_the_image_masks_pixels(make_renderer):
+    """A silhouette cut by the image border: its pixels inside the image are the mask's, whatever the
+    canvas render rasterises along the border, so px_count_visib <= px_count_all (a synthetic render
+    had 7,777 visible pixels of 7,776, visib_fract 1.0001, which the dataset reader refuses)."""
+    from bopdist_eval.render.gt_info import image_gt_info
+
+    renderer = make_renderer(WIDTH, HEIGHT)
+    meshes = mini_meshes()
+    for obj_id, (vertices, faces) in meshes.items():
+        renderer.add_model(obj_id, np.asarray(vertices, np.float64), np.asarray(faces))
+    rng = np.random.default_rng(3)
+    truncated = rasters_differ = 0
+    for index in range(200):
+        obj_id = 1 + index % 2
+        # Centres near an image border (a quarter of the object or more outside), random orientations.
+        depth = rng.uniform(250.0, 450.0)
+        border = rng.integers(4)
+        u = [rng.uniform(-15, 15), WIDTH + rng.uniform(-15, 15), rng.uniform(0, WIDTH), rng.uniform(0, WIDTH)][border]
+        v = [rng.uniform(0, HEIGHT), rng.uniform(0, HEIGHT), rng.uniform(-15, 15), HEIGHT + rng.uniform(-15, 15)][border]
+        t = np.linalg.solve(K, [u * depth, v * depth, depth])
+        gt = GTInstance(1, index, 0, obj_id, Rotation.random(random_state=index).as_matrix(), t, float("nan"))
+        result = image_gt_info(renderer, K, [gt], {obj_id: np.asarray(meshes[obj_id][0])})
+        entry, mask = result.infos[0], result.masks[0]
+        x, y, w, h = entry["bbox_obj"]
+        if entry["px_count_visib"] == 0:
+            continue
+        truncated += x < 0 or y < 0 or x + w >= WIDTH or y + h >= HEIGHT
+        assert entry["px_count_visib"] <= entry["px_count_all"] and 0.0 < entry["visib_fract"] <= 1.0
+        # Alone in the image and no depth image: every in-image silhouette pixel is visible.
+        assert entry["px_count_visib"] == mask.sum() == result.masks_visib[0].sum()
+        # px_count_all: the mask's pixels and the canvas render's outside the image.
+        canvas = PixelWindow(-WIDTH, -HEIGHT, 3 * WIDTH, 3 * HEIGHT)
+        large = renderer.render_masks(K, [(obj_id, gt.R, gt.t)], window=canvas)[0]
+        inside = large[HEIGHT:2 * HEIGHT, WIDTH:2 * WIDTH]
+        rasters_differ += int(inside.sum() != mask.sum())
+        assert entry["px_count_all"] == mask.sum() + large.sum() - inside.sum()
+    assert truncated >= 150
+    assert rasters_differ > 0  # what the test is about: the two renders disagree along the border
