@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 BOP_PATH ?= $(abspath ../shared/data/bop)
 RESULTS ?= ../shared/data/results/tless
 
-.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-synth train-synth-s5 train-cpu64 train-tless eval-tless sensitivity clean
+.PHONY: install system-packages test test-slow bench bench-corr2distrib score data data-test eval ablation train train-synth train-synth-s5 train-synth-s6 train-cpu64 train-tless eval-tless sensitivity clean
 
 install: system-packages $(VENV)/.installed
 
@@ -120,10 +120,12 @@ ablation: data-test
 # with the smoothness term on the keys' local frames (frame_smooth_weight; lr 2e-3, seed 2, one thread: about
 # 70 min; those 18,000 steps are committed as SYNTH_STEP18000, the weights bundled until 2026-12-25), then
 # `make train-synth`'s stage from them (26,000 steps, committed as SYNTH_STEP26000, bundled until 2026-12-25 too),
-# then `make train-synth-s5`'s. Resumable: rerun to continue; a finished stage is skipped.
+# then `make train-synth-s5`'s (34,000 steps, committed as SYNTH_STEP34000, bundled until 2026-12-25 too), then
+# `make train-synth-s6`'s. Resumable: rerun to continue; a finished stage is skipped.
 TRAIN_RUN := results/train/corr2distrib_synth_cpu
 SYNTH_STEP18000 := methods/corr2distrib/weights/synth-cpu-step18000.pt
 SYNTH_STEP26000 := methods/corr2distrib/weights/synth-cpu-step26000.pt
+SYNTH_STEP34000 := methods/corr2distrib/weights/synth-cpu-step34000.pt
 SYNTH_WEIGHTS := methods/corr2distrib/weights/synth-cpu.pt
 train: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 --out $(TRAIN_RUN)
@@ -135,6 +137,7 @@ train: data
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --out $(TRAIN_RUN)_smooth
 	$(MAKE) train-synth SYNTH_START=$(TRAIN_RUN)_smooth/model.pt SYNTH_RUN=$(TRAIN_RUN)_smooth_fw3
 	$(MAKE) train-synth-s5 SYNTH_S5_START=$(TRAIN_RUN)_smooth_fw3/model.pt SYNTH_S5_RUN=$(TRAIN_RUN)_smooth_fw3_s5
+	$(MAKE) train-synth-s6 SYNTH_S6_START=$(TRAIN_RUN)_smooth_fw3_s5/model.pt SYNTH_S6_RUN=$(TRAIN_RUN)_smooth_fw3_s5_s6
 
 # The fourth stage of the bundled weights, from the committed 18,000 steps (SYNTH_START; `make train` passes its
 # own stage 3, the same recipe, and a run folder of its own, SYNTH_RUN: a run folder resumes only from the
@@ -150,16 +153,28 @@ train-synth: data
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
 		--out $(SYNTH_RUN)
 
-# The last stage of the bundled weights, from the committed 26,000 steps (SYNTH_S5_START; `make train` passes its own):
+# The fifth stage of the bundled weights, from the committed 26,000 steps (SYNTH_S5_START; `make train` passes its own):
 # the same recipe again with a schedule of its own, lr 1e-3 cosine to 0, seed 4 (new batches and crops), the frame loss at 3x.
-# 3,955 s on one core (0.49 s per step, the other core training too). Installs its model.pt as the bundled weights.
+# 3,955 s on one core (0.49 s per step, the other core training too). Its model.pt is SYNTH_STEP34000 (bundled until
+# 2026-12-25).
 SYNTH_S5_START ?= $(SYNTH_STEP26000)
 SYNTH_S5_RUN ?= $(TRAIN_RUN)_s5
 train-synth-s5: data
 	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
 		--param init=$(SYNTH_S5_START) --param steps=8000 --param lr=1e-3 --param seed=4 --param threads=1 \
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
-		--out $(SYNTH_S5_RUN) --install $(SYNTH_WEIGHTS)
+		--out $(SYNTH_S5_RUN)
+
+# The last stage of the bundled weights, from the committed 34,000 steps (SYNTH_S6_START; `make train` passes its own):
+# 6,000 steps at half stage 5's peak learning rate (lr 5e-4 cosine to 0), seed 5, otherwise stage 5's recipe.
+# 3,142 s on one core (0.52 s per step, the other core busy). Installs its model.pt as the bundled weights.
+SYNTH_S6_START ?= $(SYNTH_STEP34000)
+SYNTH_S6_RUN ?= $(TRAIN_RUN)_s6
+train-synth-s6: data
+	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
+		--param init=$(SYNTH_S6_START) --param steps=6000 --param lr=5e-4 --param seed=5 --param threads=1 \
+		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
+		--out $(SYNTH_S6_RUN) --install $(SYNTH_WEIGHTS)
 
 # The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %), the run meant to replace
 # the bundled weights: 16,000 steps in all. Its first 9,000 steps were trained in one sitting (`--preset cpu`, a

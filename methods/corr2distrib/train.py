@@ -151,7 +151,7 @@ PRESETS = {
     "cpu": TrainConfig(crop_size=64, object_heads=True, steps=30000, frame_smooth_weight=1.0,
                        frame_smooth_start=0.8, negative_pool=0),
     # What the bundled synth-cpu.pt was trained with (96 px, one shared head; `make train` gives each stage's
-    # overrides: the last two, `make train-synth` and `make train-synth-s5`, negative_pool=0 and frame_weight=3).
+    # overrides: the last three, `make train-synth`, `-s5` and `-s6`, negative_pool=0 and frame_weight=3).
     "cpu-v1": TrainConfig(preset="cpu-v1"),
     # The paper's configuration as far as it is stated (SurfEmb's code, which Corr2Distrib builds on):
     # 224 px crops, a full-width ResNet18-UNet whose decoder has 512/256/256/128/64 channels, per-object
