@@ -123,16 +123,17 @@ ablation: data-test
 # then `make train-synth-s5`'s (34,000 steps, committed as SYNTH_STEP34000, bundled until 2026-12-25 too), then
 # `make train-synth-s6`'s. Resumable: rerun to continue; a finished stage is skipped.
 TRAIN_RUN := results/train/corr2distrib_synth_cpu
+TRAIN_SYNTH = $(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1
 SYNTH_STEP18000 := methods/corr2distrib/weights/synth-cpu-step18000.pt
 SYNTH_STEP26000 := methods/corr2distrib/weights/synth-cpu-step26000.pt
 SYNTH_STEP34000 := methods/corr2distrib/weights/synth-cpu-step34000.pt
 SYNTH_WEIGHTS := methods/corr2distrib/weights/synth-cpu.pt
 train: data
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 --out $(TRAIN_RUN)
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
+	$(TRAIN_SYNTH) --out $(TRAIN_RUN)
+	$(TRAIN_SYNTH) \
 		--param init=$(TRAIN_RUN)/model.pt --param steps=9000 --param lr=3e-3 --param seed=1 --param threads=2 \
 		--out $(TRAIN_RUN)_cont
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
+	$(TRAIN_SYNTH) \
 		--param init=$(TRAIN_RUN)_cont/model.pt --param steps=4000 --param lr=2e-3 --param seed=2 --param threads=1 \
 		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --out $(TRAIN_RUN)_smooth
 	$(MAKE) train-synth SYNTH_START=$(TRAIN_RUN)_smooth/model.pt SYNTH_RUN=$(TRAIN_RUN)_smooth_fw3
@@ -145,12 +146,15 @@ train: data
 # InfoNCE negatives at every step (negative_pool=0; the stages before drew them from a fixed pool), the frame
 # loss at 3x its weight (frame_weight=3: the A/B in docs/corr2distrib.md), the smoothness term throughout.
 # 65 min on one core (3,885 s; the other core partly busy). Its model.pt is SYNTH_STEP26000 (bundled until 2026-12-25).
+# The recipe of stages 4-6: the smoothness term, fresh negatives at every step, the frame loss at 3x.
+SYNTH_FRESH := --param threads=1 --param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 \
+	--param frame_weight=3.0
 SYNTH_START ?= $(SYNTH_STEP18000)
 SYNTH_RUN ?= $(TRAIN_RUN)_fw3
 train-synth: data
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
-		--param init=$(SYNTH_START) --param steps=8000 --param lr=2e-3 --param seed=3 --param threads=1 \
-		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
+	$(TRAIN_SYNTH) \
+		--param init=$(SYNTH_START) --param steps=8000 --param lr=2e-3 --param seed=3 \
+		$(SYNTH_FRESH) \
 		--out $(SYNTH_RUN)
 
 # The fifth stage of the bundled weights, from the committed 26,000 steps (SYNTH_S5_START; `make train` passes its own):
@@ -160,9 +164,9 @@ train-synth: data
 SYNTH_S5_START ?= $(SYNTH_STEP26000)
 SYNTH_S5_RUN ?= $(TRAIN_RUN)_s5
 train-synth-s5: data
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
-		--param init=$(SYNTH_S5_START) --param steps=8000 --param lr=1e-3 --param seed=4 --param threads=1 \
-		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
+	$(TRAIN_SYNTH) \
+		--param init=$(SYNTH_S5_START) --param steps=8000 --param lr=1e-3 --param seed=4 \
+		$(SYNTH_FRESH) \
 		--out $(SYNTH_S5_RUN)
 
 # The last stage of the bundled weights, from the committed 34,000 steps (SYNTH_S6_START; `make train` passes its own):
@@ -171,9 +175,9 @@ train-synth-s5: data
 SYNTH_S6_START ?= $(SYNTH_STEP34000)
 SYNTH_S6_RUN ?= $(TRAIN_RUN)_s6
 train-synth-s6: data
-	$(VENV)/bin/bopdist train --method corr2distrib --dataset synth --bop-path $(DATA_ROOT) --preset cpu-v1 \
-		--param init=$(SYNTH_S6_START) --param steps=6000 --param lr=5e-4 --param seed=5 --param threads=1 \
-		--param frame_smooth_weight=1.0 --param frame_smooth_mm=5 --param negative_pool=0 --param frame_weight=3.0 \
+	$(TRAIN_SYNTH) \
+		--param init=$(SYNTH_S6_START) --param steps=6000 --param lr=5e-4 --param seed=5 \
+		$(SYNTH_FRESH) \
 		--out $(SYNTH_S6_RUN) --install $(SYNTH_WEIGHTS)
 
 # The `cpu` preset (64 px crops, per-object outputs, key frames smoothed in the last 20 %), the run meant to replace

@@ -120,10 +120,11 @@ def main() -> int:
     info = dataset.models_info
     if args.found_symmetries:
         info = models_info_with_found_symmetries(info, args.found_symmetries)
-    if args.prepare_from:
-        prepare_crops(BopDataset(args.bop_path, args.prepare_from, "train_pbr"), args.crops,
-                      CropParams(size=config.crop_size, padding=config.padding, seed=args.prepare_seed))
-    crops = load_crops(args.crops)
+    if args.prepare_from:  # cuts them, or loads them when they are cut already
+        crops = prepare_crops(BopDataset(args.bop_path, args.prepare_from, "train_pbr"), args.crops,
+                              CropParams(size=config.crop_size, padding=config.padding, seed=args.prepare_seed))
+    else:
+        crops = load_crops(args.crops)
     surfaces = surface_samples(dataset, full["obj_ids"], count=args.points, seed=12345)
     symmetries = {o: symmetry_transforms(info[o]) for o in full["obj_ids"]}
 

@@ -272,7 +272,7 @@ def projective_distance_bounds(proj_a: VertexProjections, proj_b: VertexProjecti
     rounding error bounds of :class:`VertexProjections`.
     """
     rows, cols = _pose_indices(rows, "rows"), _pose_indices(cols, "cols")
-    if rows.shape != cols.shape or rows.ndim != 1:  # the compiled bounds read both without bounds checks
+    if rows.shape != cols.shape:  # 1-D both; the compiled bounds read them without bounds checks
         raise ValueError(f"rows {rows.shape} and cols {cols.shape} must be 1-D of one length")
     if not _same_geometry(proj_a, proj_b):
         raise ValueError("the two projections must be of the same vertices, clusters and camera")
